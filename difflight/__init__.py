@@ -1,0 +1,24 @@
+"""difflight: the lecture's lighting models as a GL-exact, differentiable JAX renderer.
+
+The pipeline, one module per stage in the order data flows:
+`mesh` -> `camera` -> `raster` (clip and rasterize) -> `interpolate` -> `reflect` -> `image`,
+assembled by `render`; `scene` reads and validates the scene file.
+"""
+
+from .camera import look_at, model_matrix, normal_matrix, perspective
+from .errors import InputError
+from .image import read_png, to_unorm8, write_png
+from .interpolate import INTERPS, interpolate_attribute
+from .mesh import Mesh, builtin, load_mesh, make_mesh
+from .raster import Fragments, rasterize
+from .reflect import MODELS, REFLECTION, blinn, lambert, minnaert, phong, toon
+from .render import PARAM_NAMES, coverage, params_of, rasterize_scene, render, render_rgba, renderer, shade
+from .scene import Camera, Light, Material, Scene, load_scene, preset
+
+__all__ = [
+    "Camera", "Fragments", "INTERPS", "InputError", "Light", "MODELS", "Material", "Mesh", "PARAM_NAMES",
+    "REFLECTION", "Scene", "blinn", "builtin", "coverage", "interpolate_attribute", "lambert", "load_mesh", "load_scene",
+    "look_at", "make_mesh", "minnaert", "model_matrix", "normal_matrix", "params_of", "perspective", "phong",
+    "preset", "rasterize", "rasterize_scene", "read_png", "render", "render_rgba", "renderer", "shade",
+    "to_unorm8", "toon", "write_png",
+]

@@ -1,0 +1,83 @@
+"""Stage 6: the image. Clamp, background, the row flip, 8 bits, PNG in and out.
+
+GL's row 0 is the bottom row; images in memory (``render``'s result) and in files have the top
+row first. The flip happens exactly once, in `finish` (leaving the pipeline) and in the
+reference's read-back, and nowhere else.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+import jax.numpy as jnp
+import numpy as np
+
+from .errors import InputError
+
+
+def finish(color_gl, mask_gl, background):
+    """``gl_FragColor`` (H, W, 3) in GL row order -> the framebuffer as an image, top row first.
+
+    Colours are clamped to [0, 1] (as GL does on writing a unorm framebuffer); uncovered
+    pixels keep the clear colour.
+    """
+    rgb = jnp.where(mask_gl[..., None], jnp.clip(color_gl, 0.0, 1.0), jnp.asarray(background, jnp.float32))
+    return rgb[::-1]
+
+
+def to_unorm8(image) -> np.ndarray:
+    """(H, W, C) float in [0, 1] -> uint8 by clamping and rounding to nearest, ``round(255 x)``."""
+    x = np.clip(np.asarray(image, np.float32), 0.0, 1.0) * np.float32(255.0)
+    return np.rint(x).astype(np.uint8)
+
+
+def write_png(path: str | os.PathLike, image) -> str:
+    """Write (H, W, 3|4) uint8 (or float in [0, 1]) as PNG, atomically: no half-written file."""
+    import imageio.v3 as iio
+
+    arr = np.asarray(image)
+    if arr.dtype != np.uint8:
+        arr = to_unorm8(arr)
+    path = os.fspath(path)
+    d = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(d):
+        raise InputError(f"output {path}: expected a path in an existing folder, got no folder {d}")
+    fd, tmp = tempfile.mkstemp(suffix=".png", dir=d)
+    os.close(fd)
+    try:
+        iio.imwrite(tmp, arr, extension=".png")
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
+
+
+def read_png(path: str | os.PathLike) -> np.ndarray:
+    """Read an image as (H, W, 3) or (H, W, 4) uint8, top row first.
+
+    Grey images become RGB; 16-bit images are scaled to 8 bits (rounding to nearest).
+    """
+    import imageio.v3 as iio
+
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise InputError(f"image {path}: expected an existing image file, got none there")
+    try:
+        arr = np.asarray(iio.imread(path))
+    except Exception as exc:
+        raise InputError(f"image {path}: expected a readable PNG, got an error: {exc}") from None
+    if arr.dtype == np.uint16:
+        arr = np.rint(arr.astype(np.float64) / 257.0).astype(np.uint8)
+    elif arr.dtype != np.uint8:
+        raise InputError(f"image {path}: expected 8- or 16-bit channels, got {arr.dtype}")
+    if arr.ndim == 2:
+        arr = np.repeat(arr[..., None], 3, axis=-1)
+    if arr.ndim != 3 or arr.shape[-1] not in (1, 2, 3, 4):
+        raise InputError(f"image {path}: expected an (H, W, 3) or (H, W, 4) image, got shape {arr.shape}")
+    if arr.shape[-1] == 1:
+        arr = np.repeat(arr, 3, axis=-1)
+    elif arr.shape[-1] == 2:  # grey + alpha
+        arr = np.concatenate([np.repeat(arr[..., :1], 3, axis=-1), arr[..., 1:]], axis=-1)
+    return arr

@@ -1,0 +1,177 @@
+"""Stage 1 of the pipeline: meshes.
+
+A `Mesh` is object-space geometry: vertex positions, triangles, and one normal per vertex.
+Files are read through trimesh (OBJ, PLY, STL, GLB/GLTF, OFF) with ``process=False`` so the
+file's vertex order and its own normals (OBJ ``vn``, PLY ``nx ny nz``, glTF ``NORMAL``) are kept.
+Where a file has no normals, the lecture's rule applies: the face normal is
+``cross(p1 - p0, p2 - p0)`` (not normalized, so larger faces weigh more) and a vertex normal is
+the normalized sum of the face normals around it.
+
+Built-in meshes: ``teapot`` (Newell's Utah teapot, tessellated from its Bezier patches by
+``data_gen/teapot.py`` and shipped as ``difflight/data/teapot.npz``), ``torus`` and ``sphere``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import os
+from importlib import resources
+
+import numpy as np
+
+from .errors import InputError
+
+BUILTINS = ("teapot", "torus", "sphere")
+MESH_SUFFIXES = (".obj", ".ply", ".stl", ".glb", ".gltf", ".off")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Mesh:
+    """Triangle mesh in object space.
+
+    vertices: (V, 3) float32 positions. faces: (F, 3) int32 vertex indices, counter-clockwise
+    seen from outside. normals: (V, 3) float32 unit vertex normals (zero where undefined).
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray
+    name: str = "mesh"
+
+    @property
+    def face_normals(self) -> np.ndarray:
+        """(F, 3) float32 unit face normals, ``normalize(cross(p1 - p0, p2 - p0))``."""
+        return _normalize_rows(_face_cross(self.vertices, self.faces))
+
+
+def _face_cross(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    p = vertices.astype(np.float64)[faces]
+    return np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+
+
+def _normalize_rows(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return np.where(n > 0, v / np.where(n > 0, n, 1.0), 0.0).astype(np.float32)
+
+
+def lecture_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(V, 3) vertex normals by the lecture's rule: normalize(sum of adjacent face cross products)."""
+    acc = np.zeros((len(vertices), 3), np.float64)
+    cross = _face_cross(vertices, faces)
+    for k in range(3):
+        np.add.at(acc, faces[:, k], cross)
+    return _normalize_rows(acc)
+
+
+def make_mesh(vertices, faces, normals=None, name: str = "mesh") -> Mesh:
+    """Validate arrays and build a `Mesh`; faces with a repeated index are dropped.
+
+    Raises `InputError` for non-finite vertices, out-of-range indices, or no faces left.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise InputError(f"{name}: expected vertices of shape (V, 3), got {v.shape}")
+    if f.size == 0:
+        raise InputError(f"{name}: expected a mesh with at least one triangle, got no faces")
+    if f.ndim != 2 or f.shape[1] != 3:
+        raise InputError(f"{name}: expected triangle faces of shape (F, 3), got {f.shape}")
+    if not np.all(np.isfinite(v)):
+        bad = int(np.count_nonzero(~np.isfinite(v).all(axis=1)))
+        raise InputError(f"{name}: expected finite vertex positions, got {bad} vertices with NaN or infinity")
+    f = f.astype(np.int64)
+    if f.min() < 0 or f.max() >= len(v):
+        raise InputError(f"{name}: expected face indices in [0, {len(v) - 1}], got {f.min()}..{f.max()}")
+    keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
+    f = f[keep]
+    if len(f) == 0:
+        raise InputError(f"{name}: expected at least one non-degenerate triangle, got none")
+    v32 = v.astype(np.float32)
+    f32 = f.astype(np.int32)
+    if normals is None:
+        n = lecture_normals(v32, f32)
+    else:
+        n = np.asarray(normals, dtype=np.float64)
+        if n.shape != v.shape or not np.all(np.isfinite(n)):
+            raise InputError(f"{name}: expected one finite normal per vertex, got shape {n.shape}")
+        n = _normalize_rows(n)
+    return Mesh(v32, f32, n, name)
+
+
+def load_mesh(path: str | os.PathLike) -> Mesh:
+    """Read a mesh file through trimesh, keeping its vertex order and its normals if it has any."""
+    import trimesh
+
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise InputError(f"mesh file {path}: expected an existing file, got none there")
+    suffix = os.path.splitext(path)[1].lower()
+    if suffix not in MESH_SUFFIXES:
+        raise InputError(f"mesh file {path}: expected one of {', '.join(MESH_SUFFIXES)}, got {suffix or 'no suffix'}")
+    try:
+        loaded = trimesh.load(path, process=False, force="mesh")
+    except Exception as exc:  # trimesh raises many kinds for corrupt files
+        raise InputError(f"mesh file {path}: expected a readable {suffix[1:].upper()} mesh, got an error: {exc}") from None
+    faces = getattr(loaded, "faces", None)
+    if faces is None or len(faces) == 0:
+        raise InputError(f"mesh file {path}: expected a mesh with at least one triangle, got no faces")
+    normals = None
+    if "vertex_normals" in loaded._cache:  # the file's own normals (trimesh keeps them there)
+        normals = np.asarray(loaded.vertex_normals)
+    return make_mesh(loaded.vertices, faces, normals, name=os.path.basename(path))
+
+
+def sphere(stacks: int = 32, slices: int = 64, radius: float = 1.0) -> Mesh:
+    """UV sphere, welded at the seam and the poles: 2 * slices * (stacks - 1) triangles."""
+    theta = np.pi * np.arange(1, stacks) / stacks
+    phi = 2 * np.pi * np.arange(slices) / slices
+    t, p = np.meshgrid(theta, phi, indexing="ij")
+    ring = np.stack([np.sin(t) * np.sin(p), np.cos(t), np.sin(t) * np.cos(p)], -1).reshape(-1, 3)
+    verts = np.concatenate([[[0.0, 1.0, 0.0]], ring, [[0.0, -1.0, 0.0]]]) * radius
+    top, bottom = 0, len(verts) - 1
+    idx = lambda i, j: 1 + i * slices + (j % slices)  # noqa: E731
+    faces = []
+    for j in range(slices):
+        faces.append((top, idx(0, j), idx(0, j + 1)))
+        faces.append((bottom, idx(stacks - 2, j + 1), idx(stacks - 2, j)))
+    for i in range(stacks - 2):
+        for j in range(slices):
+            a, b, c, d = idx(i, j), idx(i, j + 1), idx(i + 1, j), idx(i + 1, j + 1)
+            faces += [(a, c, d), (a, d, b)]
+    return make_mesh(verts, np.array(faces), name="sphere")
+
+
+def torus(major: int = 48, minor: int = 24, R: float = 0.7, r: float = 0.3) -> Mesh:
+    """Torus about the y axis, 2 * major * minor triangles, welded at both seams."""
+    u = 2 * np.pi * np.arange(major) / major
+    v = 2 * np.pi * np.arange(minor) / minor
+    uu, vv = np.meshgrid(u, v, indexing="ij")
+    verts = np.stack(
+        [(R + r * np.cos(vv)) * np.cos(uu), r * np.sin(vv), -(R + r * np.cos(vv)) * np.sin(uu)], -1
+    ).reshape(-1, 3)
+    idx = lambda i, j: (i % major) * minor + (j % minor)  # noqa: E731
+    faces = []
+    for i in range(major):
+        for j in range(minor):
+            a, b, c, d = idx(i, j), idx(i + 1, j), idx(i, j + 1), idx(i + 1, j + 1)
+            faces += [(a, b, d), (a, d, c)]
+    return make_mesh(verts, np.array(faces), name="torus")
+
+
+@functools.lru_cache(maxsize=None)
+def _teapot() -> Mesh:
+    with resources.files("difflight").joinpath("data/teapot.npz").open("rb") as fh:
+        data = np.load(fh)
+        return make_mesh(data["vertices"], data["faces"], name="teapot")
+
+
+def builtin(name: str, **resolution) -> Mesh:
+    """A built-in mesh by name: ``teapot``, ``torus`` or ``sphere`` (resolution keywords optional)."""
+    if name == "teapot":
+        return _teapot()
+    if name == "torus":
+        return torus(**resolution)
+    if name == "sphere":
+        return sphere(**resolution)
+    raise InputError(f"mesh.builtin: expected one of {', '.join(BUILTINS)}, got {name!r}")

@@ -1,0 +1,140 @@
+"""The pipeline assembled: ``render(scene)``, ``renderer(scene)`` and ``params_of(scene)``.
+
+mesh -> transforms -> clip and rasterize -> interpolate -> reflection model -> image.
+Geometry and camera are fixed in a `Scene`, so the rasterization and the per-pixel geometry
+(`Surface`) are computed once per scene; what depends on the parameters (material and light)
+is one pure function, ``shade``, that ``jax.jit``, ``jax.grad`` and ``jax.vmap`` accept.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import interpolate as interp_mod
+from . import raster
+from .errors import InputError
+from .image import finish
+from .reflect import REFLECTION, light_vector, normalize
+from .scene import Scene
+
+PARAM_NAMES = ("color", "ambient", "shininess", "k", "toon_levels", "toon_thresholds", "light_direction", "light_position")
+
+
+def params_of(scene: Scene) -> dict:
+    """The scene's material and light as a dict of float32 arrays (the parameters a fit can move).
+
+    ``color`` (3,), ``ambient`` (3,), ``shininess`` (), ``k`` (), ``toon_levels`` (4,),
+    ``toon_thresholds`` (3,), and ``light_direction`` (3,) for a directional light or
+    ``light_position`` (3,) for a point light (world space).
+    """
+    m, li = scene.material, scene.light
+    p = {
+        "color": m.color,
+        "ambient": m.ambient_rgb,
+        "shininess": m.shininess,
+        "k": m.k,
+        "toon_levels": m.toon_levels,
+        "toon_thresholds": m.toon_thresholds,
+    }
+    if li.kind == "directional":
+        p["light_direction"] = li.direction
+    else:
+        p["light_position"] = li.position
+    return {k: jnp.asarray(v, jnp.float32) for k, v in p.items()}
+
+
+class Fixed(NamedTuple):
+    """What a renderer holds fixed: the geometry as the shading sees it, and the view."""
+
+    surface: interp_mod.Surface
+    light_matrix: jax.Array  # (4, 4) world -> eye (uLightMatrix)
+    background: jax.Array  # (3,)
+
+
+def rasterize_scene(scene: Scene) -> raster.Fragments:
+    """Clip and rasterize the scene's mesh: `Fragments` in GL row order."""
+    m = scene.mesh
+    clip = raster.clip_positions(jnp.asarray(m.vertices), jnp.asarray(scene.mv_matrix), jnp.asarray(scene.projection))
+    return raster.rasterize(clip, m.faces, scene.width, scene.height)
+
+
+@functools.partial(jax.jit, static_argnames=("interp",))
+def _surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags):
+    return interp_mod.surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags)
+
+
+def fixed_of(scene: Scene, frags: raster.Fragments | None = None) -> Fixed:
+    """Rasterize once and precompute the per-pixel geometry of the scene's interpolation model."""
+    frags = rasterize_scene(scene) if frags is None else frags
+    m = scene.mesh
+    surf = _surface(scene.material.interp, jnp.asarray(m.vertices), jnp.asarray(m.normals), jnp.asarray(m.face_normals),
+                    jnp.asarray(m.faces), jnp.asarray(scene.mv_matrix), jnp.asarray(scene.normal_matrix), frags)
+    return Fixed(surf, jnp.asarray(scene.view_matrix), jnp.asarray(scene.background, jnp.float32))
+
+
+def shade(model: str, interp: str, light: str, fixed: Fixed, params: dict):
+    """The fragment colours for one set of parameters: (H, W, 3) float32 in [0, 1], top row first.
+
+    ``model``, ``interp``, ``light`` name the reflection model, interpolation model and light
+    kind; ``params`` is a dict as `params_of` returns (every key the model uses).
+    """
+    surf = fixed.surface
+    f = REFLECTION[model]
+    if interp == "gouraud":
+        pos, n = surf.vertex_position, surf.vertex_normal
+        color = interp_mod.gouraud(f(n, light_vector(light, pos, fixed.light_matrix, params), normalize(-pos), params), surf)
+    else:
+        pos, n = surf.position, surf.normal
+        color = f(n, light_vector(light, pos, fixed.light_matrix, params), normalize(-pos), params)
+    return finish(color, surf.mask, fixed.background)
+
+
+_shade = jax.jit(shade, static_argnums=(0, 1, 2))
+
+
+def _check_params(scene: Scene, params: dict) -> None:
+    unknown = sorted(set(params) - set(PARAM_NAMES))
+    if unknown:
+        raise InputError(f"params: expected names among {', '.join(PARAM_NAMES)}, got {', '.join(unknown)}")
+
+
+def renderer(scene: Scene) -> Callable[[dict], jax.Array]:
+    """A pure function ``f(params) -> (H, W, 3) float32`` with the scene's geometry and camera fixed.
+
+    ``params`` is a dict like `params_of` returns; missing keys take the scene's values, so
+    ``f({"shininess": s})`` works. ``f`` is jit-, grad- and vmap-able (vmap over params).
+    The rasterization happens here, once, not in ``f``.
+    """
+    fixed = fixed_of(scene)
+    defaults = params_of(scene)
+    cfg = (scene.material.model, scene.material.interp, scene.light.kind)
+
+    def f(params: dict):
+        _check_params(scene, params)
+        return _shade(*cfg, fixed, {**defaults, **params})
+
+    f.fixed, f.defaults, f.config = fixed, defaults, cfg
+    return f
+
+
+def render(scene: Scene) -> np.ndarray:
+    """Render a scene: (H, W, 3) float32 in [0, 1], top row first (before 8-bit conversion)."""
+    return np.asarray(renderer(scene)({}))
+
+
+def coverage(scene: Scene) -> np.ndarray:
+    """(H, W) bool: the pixels the mesh covers, top row first."""
+    return np.asarray(rasterize_scene(scene).mask)[::-1]
+
+
+def render_rgba(scene: Scene) -> np.ndarray:
+    """(H, W, 4) float32: `render` plus alpha 1 on covered pixels and 0 elsewhere."""
+    f = renderer(scene)
+    rgb = np.asarray(f({}))
+    alpha = np.asarray(f.fixed.surface.mask)[::-1, :, None].astype(np.float32)
+    return np.concatenate([rgb, alpha], axis=-1)

@@ -1,0 +1,323 @@
+"""The scene: everything one frame needs, read from a TOML file and validated at the boundary.
+
+A `Scene` holds the mesh (object space), its model transform, the camera, the light (world
+space) and the material. Both renderers (`difflight.render` and the GL reference) take the
+same `Scene`, and they get their matrices and uniforms from it, so they cannot disagree on
+the set-up. `dataclasses.replace` makes variants (another model, size, colour...).
+
+The file format (keys may be added; unknown keys give a warning naming them)::
+
+    size = [320, 200]              # width, height
+    background = [0.0, 0.0, 0.0]
+    [mesh]
+    path = "teapot.obj"            # relative to the scene file; or builtin = "teapot" | "torus" | "sphere"
+    translate = [0.0, 0.0, 0.0]
+    rotate_deg = [0.0, 0.0, 0.0]   # about x, then y, then z: M = T Rz Ry Rx S
+    scale = 1.0
+    [camera]
+    eye = [0.0, 0.0, 4.0]
+    target = [0.0, 0.0, 0.0]
+    up = [0.0, 1.0, 0.0]
+    fovy_deg = 45.0
+    near = 0.1
+    far = 100.0
+    [light]                        # world space; the view matrix is the lecture's uLightMatrix
+    kind = "directional"           # or "point"
+    direction = [2.0, -1.0, -1.0]  # the way the light travels
+    position = [2.0, 2.0, 2.0]     # for a point light
+    [material]
+    model = "phong"                # lambert | phong | blinn | toon | minnaert
+    interp = "phong"               # gouraud | phong | flat
+    color = [0.8, 0.3, 0.2]
+    ambient = [0.1, 0.1, 0.1]      # default: 0.1 for phong and blinn, 0 for the others
+    shininess = 30.0
+    k = 0.7
+    toon_thresholds = [0.95, 0.5, 0.2]
+    toon_levels = [1.0, 0.7, 0.2, 0.05]
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import tomllib
+import warnings
+from importlib import resources
+
+import numpy as np
+
+from . import camera as cam
+from .errors import InputError
+from .mesh import BUILTINS, Mesh, builtin, load_mesh
+
+MODELS = ("lambert", "phong", "blinn", "toon", "minnaert")
+INTERPS = ("gouraud", "phong", "flat")
+LIGHT_KINDS = ("directional", "point")
+PRESETS = ("ex11_01", "ex11_02")
+MAX_SIZE = 8192
+
+
+def default_ambient(model: str) -> tuple[float, float, float]:
+    """The lecture's ambient: 0.1 for Phong and Blinn (11.2), 0 for the others."""
+    return (0.1, 0.1, 0.1) if model in ("phong", "blinn") else (0.0, 0.0, 0.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class Camera:
+    eye: tuple = (0.0, 0.0, 4.0)
+    target: tuple = (0.0, 0.0, 0.0)
+    up: tuple = (0.0, 1.0, 0.0)
+    fovy_deg: float = 45.0
+    near: float = 0.1
+    far: float = 100.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Light:
+    kind: str = "directional"
+    direction: tuple = (2.0, -1.0, -1.0)  # the way the light travels (world space)
+    position: tuple = (2.0, 2.0, 2.0)  # a point light's location (world space)
+
+
+@dataclasses.dataclass(frozen=True)
+class Material:
+    model: str = "phong"
+    interp: str = "phong"
+    color: tuple = (0.8, 0.3, 0.2)
+    ambient: tuple | None = None  # None: the model's lecture default
+    shininess: float = 30.0
+    k: float = 0.7
+    toon_thresholds: tuple = (0.95, 0.5, 0.2)
+    toon_levels: tuple = (1.0, 0.7, 0.2, 0.05)
+
+    @property
+    def ambient_rgb(self) -> tuple[float, float, float]:
+        return default_ambient(self.model) if self.ambient is None else self.ambient
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Scene:
+    """One frame: mesh, transform, camera, light, material, image size ``(width, height)``."""
+
+    mesh: Mesh
+    size: tuple[int, int] = (320, 200)
+    background: tuple = (0.0, 0.0, 0.0)
+    translate: tuple = (0.0, 0.0, 0.0)
+    rotate_deg: tuple = (0.0, 0.0, 0.0)
+    scale: float = 1.0
+    camera: Camera = Camera()
+    light: Light = Light()
+    material: Material = Material()
+    source: str = "<scene>"
+
+    def __post_init__(self):
+        validate(self)
+
+    @property
+    def width(self) -> int:
+        return self.size[0]
+
+    @property
+    def height(self) -> int:
+        return self.size[1]
+
+    # Matrices, float32 as both renderers use them (row-major, column vectors).
+    @property
+    def view_matrix(self) -> np.ndarray:
+        """World -> eye; the lecture's ``uLightMatrix``."""
+        c = self.camera
+        return cam.look_at(c.eye, c.target, c.up).astype(np.float32)
+
+    @property
+    def model_matrix(self) -> np.ndarray:
+        return cam.model_matrix(self.translate, self.rotate_deg, self.scale).astype(np.float32)
+
+    @property
+    def mv_matrix(self) -> np.ndarray:
+        """Object -> eye, ``uMVMatrix``."""
+        c = self.camera
+        mv = cam.look_at(c.eye, c.target, c.up) @ cam.model_matrix(self.translate, self.rotate_deg, self.scale)
+        return mv.astype(np.float32)
+
+    @property
+    def projection(self) -> np.ndarray:
+        """Eye -> clip, ``uPMatrix``, as glMatrix ``mat4.perspective``."""
+        c = self.camera
+        return cam.perspective(math.radians(c.fovy_deg), self.width / self.height, c.near, c.far).astype(np.float32)
+
+    @property
+    def normal_matrix(self) -> np.ndarray:
+        """``uNMatrix``: inverse transpose of the upper 3x3 of ``uMVMatrix``."""
+        return cam.normal_matrix(self.mv_matrix.astype(np.float64)).astype(np.float32)
+
+    def with_overrides(self, **kw) -> "Scene":
+        """A copy with material fields (model, interp, color, ...) or ``size`` replaced."""
+        mat_fields = {f.name for f in dataclasses.fields(Material)}
+        mat = {k: v for k, v in kw.items() if k in mat_fields}
+        rest = {k: v for k, v in kw.items() if k not in mat_fields}
+        return dataclasses.replace(self, material=dataclasses.replace(self.material, **mat), **rest)
+
+
+# --- validation -----------------------------------------------------------------------------
+
+
+def _fail(src: str, key: str, expected: str, got) -> None:
+    raise InputError(f"{src}: {key}: expected {expected}, got {got!r}")
+
+
+def _vec(src, key, value, n, lo=-math.inf, hi=math.inf, what="numbers") -> tuple:
+    ok = isinstance(value, (list, tuple, np.ndarray)) and len(value) == n
+    if ok:
+        try:
+            vals = tuple(float(x) for x in value)
+        except (TypeError, ValueError):
+            ok = False
+        else:
+            ok = all(math.isfinite(x) and lo <= x <= hi for x in vals) and not any(isinstance(x, bool) for x in value)
+    if not ok:
+        rng = "" if (lo, hi) == (-math.inf, math.inf) else f" in [{lo:g}, {hi:g}]"
+        _fail(src, key, f"a list of {n} finite {what}{rng}", value)
+    return vals
+
+
+def _num(src, key, value, lo=-math.inf, hi=math.inf, lo_open=False) -> float:
+    ok = isinstance(value, (int, float, np.floating)) and not isinstance(value, bool)
+    ok = ok and math.isfinite(float(value)) and (float(value) > lo if lo_open else float(value) >= lo) and float(value) <= hi
+    if not ok:
+        lo_s = f"> {lo:g}" if lo_open else f">= {lo:g}"
+        rng = "" if (lo, hi) == (-math.inf, math.inf) else (f" {lo_s}" if hi == math.inf else f" in [{lo:g}, {hi:g}]")
+        _fail(src, key, f"a finite number{rng}", value)
+    return float(value)
+
+
+def _choice(src, key, value, options) -> str:
+    if value not in options:
+        _fail(src, key, "one of " + " | ".join(options), value)
+    return value
+
+
+def validate(s: Scene) -> None:
+    """Check every field of a scene; raise `InputError` naming the first bad one."""
+    src = s.source
+    if not isinstance(s.mesh, Mesh):
+        _fail(src, "mesh", "a difflight Mesh", type(s.mesh).__name__)
+    size = s.size
+    if not (isinstance(size, (tuple, list)) and len(size) == 2 and all(isinstance(x, int) and not isinstance(x, bool) for x in size)
+            and all(1 <= x <= MAX_SIZE for x in size)):
+        _fail(src, "size", f"[width, height], integers in [1, {MAX_SIZE}]", size)
+    _vec(src, "background", s.background, 3, 0.0, 1.0)
+    _vec(src, "mesh.translate", s.translate, 3)
+    _vec(src, "mesh.rotate_deg", s.rotate_deg, 3)
+    _num(src, "mesh.scale", s.scale, 0.0, lo_open=True)
+    c = s.camera
+    eye, target, up = (_vec(src, f"camera.{k}", getattr(c, k), 3) for k in ("eye", "target", "up"))
+    fwd = np.subtract(target, eye)
+    if np.linalg.norm(fwd) == 0:
+        _fail(src, "camera.target", "a point other than camera.eye", c.target)
+    if np.linalg.norm(np.cross(fwd, up)) <= 1e-9 * np.linalg.norm(fwd) * max(np.linalg.norm(up), 1e-30):
+        _fail(src, "camera.up", "a direction not parallel to the view direction", c.up)
+    _num(src, "camera.fovy_deg", c.fovy_deg, 0.0, 180.0, lo_open=True)
+    if c.fovy_deg >= 180.0:
+        _fail(src, "camera.fovy_deg", "a number in (0, 180)", c.fovy_deg)
+    near = _num(src, "camera.near", c.near, 0.0, lo_open=True)
+    far = _num(src, "camera.far", c.far, 0.0, lo_open=True)
+    if not far > near:
+        _fail(src, "camera.far", f"a number greater than camera.near ({near:g})", c.far)
+    li = s.light
+    _choice(src, "light.kind", li.kind, LIGHT_KINDS)
+    if np.linalg.norm(_vec(src, "light.direction", li.direction, 3)) == 0:
+        _fail(src, "light.direction", "a non-zero direction", li.direction)
+    _vec(src, "light.position", li.position, 3)
+    m = s.material
+    _choice(src, "material.model", m.model, MODELS)
+    _choice(src, "material.interp", m.interp, INTERPS)
+    _vec(src, "material.color", m.color, 3, 0.0, 1.0)
+    if m.ambient is not None:
+        _vec(src, "material.ambient", m.ambient, 3, 0.0, 1.0)
+    _num(src, "material.shininess", m.shininess, 0.0)
+    _num(src, "material.k", m.k, 0.0, 1.0)
+    _vec(src, "material.toon_thresholds", m.toon_thresholds, 3, 0.0, 1.0)
+    _vec(src, "material.toon_levels", m.toon_levels, 4, 0.0, 1.0)
+
+
+# --- reading TOML ---------------------------------------------------------------------------
+
+_TOP = {"size", "background", "mesh", "camera", "light", "material"}
+_MESH = {"path", "builtin", "translate", "rotate_deg", "scale", "resolution"}
+
+
+def _section_keys(cls) -> set[str]:
+    return {f.name for f in dataclasses.fields(cls)}
+
+
+def scene_from_dict(doc: dict, source: str = "<scene>", base_dir: str = ".") -> Scene:
+    """Build and validate a `Scene` from a parsed TOML document."""
+    unknown = [k for k in doc if k not in _TOP]
+    for sec, allowed in (("mesh", _MESH), ("camera", _section_keys(Camera)), ("light", _section_keys(Light)),
+                         ("material", _section_keys(Material))):
+        part = doc.get(sec, {})
+        if not isinstance(part, dict):
+            _fail(source, sec, "a [table]", part)
+        unknown += [f"{sec}.{k}" for k in part if k not in allowed]
+    if unknown:
+        warnings.warn(f"{source}: unknown keys ignored: {', '.join(unknown)}", UserWarning, stacklevel=2)
+
+    m = doc.get("mesh", {})
+    if ("path" in m) == ("builtin" in m):
+        _fail(source, "mesh", "exactly one of mesh.path or mesh.builtin", sorted(k for k in m if k in ("path", "builtin")))
+    if "builtin" in m:
+        _choice(source, "mesh.builtin", m["builtin"], BUILTINS)
+        res = m.get("resolution", {})
+        if not isinstance(res, dict) or not all(isinstance(v, int) and v >= 3 for v in res.values()):
+            _fail(source, "mesh.resolution", "a table of integers >= 3 (sphere: stacks, slices; torus: major, minor)", res)
+        try:
+            mesh = builtin(m["builtin"], **res)
+        except TypeError:
+            _fail(source, "mesh.resolution", "keys stacks, slices (sphere) or major, minor (torus)", res)
+    else:
+        if not isinstance(m["path"], str):
+            _fail(source, "mesh.path", "a file name", m["path"])
+        mesh = load_mesh(os.path.join(base_dir, m["path"]))
+
+    def tup(v):
+        return tuple(v) if isinstance(v, list) else v
+
+    def section(cls, name):
+        return cls(**{k: tup(v) for k, v in doc.get(name, {}).items() if k in _section_keys(cls)})
+
+    return Scene(
+        mesh=mesh,
+        size=tup(doc.get("size", [320, 200])),
+        background=tup(doc.get("background", [0.0, 0.0, 0.0])),
+        translate=tup(m.get("translate", [0.0, 0.0, 0.0])),
+        rotate_deg=tup(m.get("rotate_deg", [0.0, 0.0, 0.0])),
+        scale=m.get("scale", 1.0),
+        camera=section(Camera, "camera"),
+        light=section(Light, "light"),
+        material=section(Material, "material"),
+        source=source,
+    )
+
+
+def load_scene(path: str | os.PathLike) -> Scene:
+    """Read and validate a scene TOML file, or a preset by name (``ex11_01``, ``ex11_02``)."""
+    path = os.fspath(path)
+    if path in PRESETS:
+        return preset(path)
+    if not os.path.isfile(path):
+        raise InputError(f"scene file {path}: expected an existing TOML file or a preset ({', '.join(PRESETS)}), got none there")
+    try:
+        with open(path, "rb") as fh:
+            doc = tomllib.load(fh)
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"scene file {path}: expected TOML, got a parse error: {exc}") from None
+    return scene_from_dict(doc, source=os.path.basename(path), base_dir=os.path.dirname(os.path.abspath(path)))
+
+
+def preset(name: str) -> Scene:
+    """The lecture's pages as scenes: ``ex11_01`` (teapot, point light) or ``ex11_02`` (torus, directional)."""
+    if name not in PRESETS:
+        raise InputError(f"preset: expected one of {', '.join(PRESETS)}, got {name!r}")
+    text = resources.files("difflight").joinpath(f"scenes/{name}.toml").read_text()
+    return scene_from_dict(tomllib.loads(text), source=name)
