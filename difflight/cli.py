@@ -1,0 +1,143 @@
+"""The command line: ``difflight render | demo | parity ...``.
+
+A user's mistake (a bad file, an unknown model, a size of 0...) prints one line on stderr,
+``difflight: error: <input>: expected <what>, got <what>``, and exits with code 2, before any
+output file is written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import warnings
+
+from .errors import InputError
+
+CACHE_DIR = os.path.join(os.path.expanduser("~"), ".cache", "difflight", "jax")
+
+
+def _setup_jax() -> None:
+    """Keep JAX's persistent compilation cache so a second run of the same shapes starts fast."""
+    import jax
+
+    try:
+        os.makedirs(CACHE_DIR, exist_ok=True)
+        jax.config.update("jax_compilation_cache_dir", CACHE_DIR)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
+    except OSError:
+        pass
+
+
+def _floats(text: str, n: int, name: str) -> tuple:
+    parts = text.split(",")
+    try:
+        vals = tuple(float(x) for x in parts)
+    except ValueError:
+        raise InputError(f"--{name}: expected {n} comma-separated numbers, got {text!r}") from None
+    if len(vals) == 1 and n == 3:
+        vals = vals * 3
+    if len(vals) != n:
+        raise InputError(f"--{name}: expected {n} comma-separated numbers, got {text!r}")
+    return vals
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise InputError(f"--size: expected WIDTHxHEIGHT such as 320x200, got {text!r}") from None
+    return (w, h)
+
+
+def _overrides(args) -> dict:
+    kw = {}
+    if args.model is not None:
+        kw["model"] = args.model
+    if args.interp is not None:
+        kw["interp"] = args.interp
+    if args.color is not None:
+        kw["color"] = _floats(args.color, 3, "color")
+    if args.ambient is not None:
+        kw["ambient"] = _floats(args.ambient, 3, "ambient")
+    if args.shininess is not None:
+        kw["shininess"] = args.shininess
+    if args.k is not None:
+        kw["k"] = args.k
+    if args.size is not None:
+        kw["size"] = _size(args.size)
+    return kw
+
+
+def _scene_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scene", help="scene TOML file, or a preset: ex11_01, ex11_02")
+    p.add_argument("--model", help="lambert | phong | blinn | toon | minnaert")
+    p.add_argument("--interp", help="gouraud | phong | flat")
+    p.add_argument("--color", help="material colour r,g,b in [0, 1]")
+    p.add_argument("--ambient", help="ambient colour: a or r,g,b in [0, 1]")
+    p.add_argument("--shininess", type=float, help="Phong/Blinn exponent s >= 0")
+    p.add_argument("--k", type=float, help="Minnaert k in [0, 1]")
+    p.add_argument("--size", help="image size WIDTHxHEIGHT, each 1..8192")
+
+
+def _load(args):
+    from .scene import load_scene
+
+    scene = load_scene(args.scene)
+    kw = _overrides(args)
+    return scene.with_overrides(**kw) if kw else scene
+
+
+def cmd_render(args) -> int:
+    from . import image, render
+
+    scene = _load(args)
+    out = args.output
+    if args.rgba:
+        img = render.render_rgba(scene)
+    else:
+        img = render.render(scene)
+    image.write_png(out, image.to_unorm8(img))
+    print(out)
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from .demo import contact_sheet
+
+    os.makedirs(args.output, exist_ok=True)
+    print(contact_sheet(args.output))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="difflight", description="Differentiable, GL-exact lighting models in JAX.")
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("render", help="render a scene to PNG")
+    _scene_args(r)
+    r.add_argument("-o", "--output", required=True, help="output PNG")
+    r.add_argument("--rgba", action="store_true", help="write alpha: 255 on covered pixels, 0 elsewhere")
+    r.set_defaults(func=cmd_render)
+    d = sub.add_parser("demo", help="the teapot and the torus in all five models x Gouraud and Phong, as one contact sheet")
+    d.add_argument("-o", "--output", default="demo-out", help="output folder (default: demo-out)")
+    d.set_defaults(func=cmd_demo)
+    return p
+
+
+def _warn_line(message, category, filename, lineno, file=None, line=None):
+    print(f"difflight: warning: {message}", file=sys.stderr)
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    warnings.showwarning = _warn_line
+    _setup_jax()
+    try:
+        return args.func(args)
+    except InputError as exc:
+        print(f"difflight: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,4 @@
+varying vec4 vFinalColor;
+void main(void) {
+    gl_FragColor = vFinalColor;
+}

@@ -1,0 +1,20 @@
+"""Shared fixtures. GL tests need the reference driver: they skip with a reason on a developer's
+machine without it, and fail where DIFFLIGHT_REQUIRE_GL=1 (set by .ci/run)."""
+
+import os
+
+import pytest
+
+
+@pytest.fixture(scope="session")
+def gl():
+    """The GL reference module, with a working driver."""
+    from difflight import reference
+
+    try:
+        reference.context()
+    except reference.DriverUnavailable as exc:
+        if os.environ.get("DIFFLIGHT_REQUIRE_GL") == "1":
+            pytest.fail(f"GL reference required (DIFFLIGHT_REQUIRE_GL=1) but unavailable: {exc}")
+        pytest.skip(f"GL reference unavailable: {exc}")
+    return reference
