@@ -69,8 +69,8 @@ def _overrides(args) -> dict:
     return kw
 
 
-def _scene_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scene", help="scene TOML file, or a preset: ex11_01, ex11_02")
+def _scene_args(p: argparse.ArgumentParser, nargs=None) -> None:
+    p.add_argument("scene", nargs=nargs, help="scene TOML file, or a preset: ex11_01, ex11_02")
     p.add_argument("--model", help="lambert | phong | blinn | toon | minnaert")
     p.add_argument("--interp", help="gouraud | phong | flat")
     p.add_argument("--color", help="material colour r,g,b in [0, 1]")
@@ -110,6 +110,42 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def cmd_parity(args) -> int:
+    from . import parity, reference
+
+    if args.matrix == (args.scene is not None):
+        raise InputError("parity: expected either SCENE or --matrix, got " + ("both" if args.matrix else "neither"))
+    try:
+        name = reference.driver()
+    except reference.DriverUnavailable as exc:
+        raise InputError(f"parity: expected a GL driver through EGL, got none: {exc}") from None
+    print(f"reference driver: {name}")
+    if args.scene is not None:
+        scene = _load(args)
+        ours, ref = parity.pair(scene)
+        m = parity.compare(ours, ref)
+        print(f"mask_mismatch {m.mask_mismatch} ({m.mask_frac:.4%} of {m.pixels} pixels)  max_lsb {m.max_lsb}  "
+              f"exact_frac {m.exact_frac:.4f}  (covered in both: {m.covered})")
+        if args.out:
+            for path in parity.write_pair(args.out, ours, ref):
+                print(path)
+        fails = parity.failures(m, scene.material.model)
+        for f in fails:
+            print(f"FAIL {f}")
+        return 1 if fails else 0
+    cases = parity.matrix(quick=args.quick)
+    print(f"{'scene':58s} {'mask':>5s} {'max_lsb':>7s} {'exact':>7s}  result")
+
+    rows, summary = parity.run_matrix(cases)
+    for case, m, fails in rows:
+        print(f"{case.name:58s} {m.mask_mismatch:5d} {m.max_lsb:7d} {m.exact_frac:7.4f}  {'FAIL ' + '; '.join(fails) if fails else 'ok'}")
+    print(f"summary: {summary['scenes']} scenes, {summary['failed']} failed; mask 0 on {summary['mask_zero_scenes']:.1%} of scenes "
+          f"(need >= {parity.MASK_ZERO_SCENES_MIN:.0%}); max mask fraction {summary['max_mask_frac']:.4%}; "
+          f"max_lsb (non-toon) {summary['max_lsb_non_toon']}; toon over 1 LSB at most {summary['max_toon_over1']:.3%}; "
+          f"exact_frac min {summary['min_exact_frac']:.4f} mean {summary['mean_exact_frac']:.4f}; {summary['seconds']:.0f} s")
+    return 1 if summary["failed"] or not summary["mask_zero_ok"] else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="difflight", description="Differentiable, GL-exact lighting models in JAX.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -121,6 +157,13 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demo", help="the teapot and the torus in all five models x Gouraud and Phong, as one contact sheet")
     d.add_argument("-o", "--output", default="demo-out", help="output folder (default: demo-out)")
     d.set_defaults(func=cmd_demo)
+    q = sub.add_parser("parity", help="compare with the GL reference driver: one scene, or the whole matrix")
+    _scene_args(q, nargs="?")
+    q.set_defaults(scene=None)
+    q.add_argument("--matrix", action="store_true", help="run the parity matrix")
+    q.add_argument("--quick", action="store_true", help="with --matrix: one camera per mesh")
+    q.add_argument("--out", help="with SCENE: write difflight.png, reference.png, difference.png here")
+    q.set_defaults(func=cmd_parity)
     return p
 
 

@@ -8,13 +8,13 @@ piecewise constant in the geometry, and the shading stages differentiate the res
 
 The rules (DESIGN.md, "Rasterization rules"):
 
-* Clipping: triangles are clipped (Sutherland-Hodgman, in clip space) against the near plane
-  ``z >= -w`` and the far plane ``z <= w`` exactly (a new vertex is put *on* the plane), and
-  against a guard band ``|x|, |y| <= g w`` far outside the viewport that keeps window
-  coordinates within +-16384 pixels of the centre, so that the fixed-point edge functions
-  below stay exact. Since ``near > 0``, every surviving vertex has ``w >= near > 0``: no vertex
-  behind the eye is ever projected. New vertices carry clip-space-linear barycentrics of the
-  original triangle, so attributes need no re-interpolation.
+* Clipping: triangles that cross the view volume's boundary are clipped (Sutherland-Hodgman,
+  in clip space) against ``-w <= x, y <= w``, the near plane ``z >= -w`` and the far plane
+  ``z <= w``, with the arithmetic and plane order of Mesa's clipper (llvmpipe clips x and y at
+  the viewport: it has no guard band). Since ``near > 0``, every surviving vertex has
+  ``w >= near > 0``: no vertex behind the eye is ever projected. New vertices carry
+  clip-space-linear barycentrics of the original triangle, so attributes need no
+  re-interpolation; they are exact up to float32 rounding, as in the driver.
 * Window coordinates: ``x_w = (x/w + 1) W/2``, ``y_w = (y/w + 1) H/2``, ``z_w = (z/w + 1)/2``,
   computed in float32, then x_w and y_w snapped to 1/256 pixel (8 sub-pixel bits, round to
   nearest even, as llvmpipe's ``subpixel_snap``).
@@ -52,7 +52,6 @@ from jax import lax
 SUBPIXEL_BITS = 8
 ONE = 1 << SUBPIXEL_BITS  # one pixel in fixed point
 HALF = ONE // 2
-GUARD_PX = 16384  # the guard band: window coordinates stay within +-GUARD_PX of the centre
 DEPTH_BITS = 24
 DEPTH_MAX = (1 << DEPTH_BITS) - 1
 SUB_TRIS = 8  # room for the up to 7 triangles one clipped triangle becomes (order key = 8 t + j)
@@ -105,9 +104,14 @@ def clip_positions(vertices, mv, proj):
 
 
 def _planes(width: int, height: int):
-    """(axis, sign, g) for each clip plane ``sign * v[axis] <= g * w``: near, far, guard band."""
-    gx, gy = 2.0 * GUARD_PX / width, 2.0 * GUARD_PX / height
-    return ((2, -1.0, 1.0), (2, 1.0, 1.0), (0, 1.0, gx), (0, -1.0, gx), (1, 1.0, gy), (1, -1.0, gy))
+    """(axis, sign, g) for each clip plane ``sign * v[axis] <= g * w``, in llvmpipe's order.
+
+    Mesa's draw module (which llvmpipe uses without a guard band) clips against the view volume
+    in plane order +x, -x, +y, -y, near (z >= -w), far (z <= w). Clipping x and y at the
+    viewport itself also keeps window coordinates within [0, size], so that the fixed-point
+    edge functions stay exact.
+    """
+    return ((0, 1.0, 1.0), (0, -1.0, 1.0), (1, 1.0, 1.0), (1, -1.0, 1.0), (2, -1.0, 1.0), (2, 1.0, 1.0))
 
 
 def _outcodes(clip: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -120,7 +124,7 @@ def _outcodes(clip: np.ndarray, width: int, height: int) -> np.ndarray:
 
 @functools.partial(jax.jit, static_argnames=("width", "height"))
 def clip_triangles(tri_clip, *, width: int, height: int):
-    """Clip triangles against the near, far and guard-band planes.
+    """Clip triangles against the view volume (Sutherland-Hodgman, Mesa's plane order).
 
     tri_clip: (N, 3, 4) float32 clip-space vertices of N triangles.
     Returns (pos (N, 7, 3, 4), bary (N, 7, 3, 3), valid (N, 7)): each triangle as a fan of up to
@@ -141,15 +145,15 @@ def clip_triangles(tri_clip, *, width: int, height: int):
         d_c, d_n = dist(cur), dist(nxt)
         live = jnp.arange(nmax)[None, :] < count[:, None]
         in_c, in_n = d_c >= 0, d_n >= 0
-        # Intersect from the inside end towards the outside end, so that an edge shared by two
-        # triangles yields the same new vertex in both; then put it exactly on the plane.
-        a = jnp.where(in_c[..., None], cur, nxt)
-        b = jnp.where(in_c[..., None], nxt, cur)
-        d_a, d_b = jnp.where(in_c, d_c, d_n), jnp.where(in_c, d_n, d_c)
-        denom = d_a - d_b
-        t = d_a / jnp.where(denom != 0, denom, 1.0)
-        x = a + t[..., None] * (b - a)
-        x = x.at[..., axis].set(sign * g * x[..., 3])
+        # As Mesa's clipper: the new vertex is interpolated from the *outside* end,
+        # ``out + t (in - out)`` with ``t = d_out / (d_out - d_in)``, so an edge shared by two
+        # triangles yields the same new vertex in both.
+        o = jnp.where(in_c[..., None], nxt, cur)
+        i = jnp.where(in_c[..., None], cur, nxt)
+        d_o, d_i = jnp.where(in_c, d_n, d_c), jnp.where(in_c, d_c, d_n)
+        denom = d_o - d_i
+        t = d_o / jnp.where(denom != 0, denom, 1.0)
+        x = o + t[..., None] * (i - o)
         emit_c = live & in_c
         emit_x = live & (in_c != in_n)
         cand = jnp.stack([cur, x], axis=2).reshape(n, 2 * nmax, 7)
