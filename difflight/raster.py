@@ -70,21 +70,6 @@ _CHUNK = 1 << 20  # samples evaluated at once by one kernel step
 TIE_RULE = "bottom-left"
 
 
-class Fragments(NamedTuple):
-    """Per-pixel result of rasterization, rows in GL order (row 0 = bottom).
-
-    tri: (H, W) int32 winning triangle index, -1 where nothing was drawn.
-    bary: (H, W, 3) float32 perspective-correct barycentrics of the triangle's three vertices.
-    depth: (H, W) float32 window-space depth z_w in [0, 1] (1 where nothing was drawn).
-    mask: (H, W) bool coverage.
-    """
-
-    tri: jax.Array
-    bary: jax.Array
-    depth: jax.Array
-    mask: jax.Array
-
-
 # --- vertex stage ---------------------------------------------------------------------------
 
 
@@ -100,128 +85,264 @@ def clip_positions(vertices, mv, proj):
     return _mat_vec(proj, _mat_vec(mv, v))
 
 
+# --- float32 arithmetic as the driver rounds it ---------------------------------------------
+#
+# XLA's CPU backend always allows contracting ``a * b + c`` into one fused multiply-add, which
+# rounds differently from the driver wherever the driver does not fuse. Where the driver's
+# rounding decides a pixel (setup and interpolation), products are formed exactly in float64
+# and rounded to float32 by `lax.reduce_precision` (integer operations LLVM cannot fuse
+# through), and the driver's own FMAs are emulated in float64. These need x64, which the
+# functions below enable locally; the values they return are float32.
+
+
+def mul32(a, b):
+    """float32 ``a * b``, rounded once, never fused with a following add."""
+    with jax.enable_x64(True):
+        p = a.astype(jnp.float64) * b.astype(jnp.float64)
+        return lax.reduce_precision(p, exponent_bits=8, mantissa_bits=23).astype(jnp.float32)
+
+
+def fma32(a, b, c):
+    """float32 ``fma(a, b, c)``: the exact ``a * b + c`` rounded once (via float64)."""
+    with jax.enable_x64(True):
+        return (a.astype(jnp.float64) * b.astype(jnp.float64) + c.astype(jnp.float64)).astype(jnp.float32)
+
+
 # --- clipping -------------------------------------------------------------------------------
 
-
-def _planes(width: int, height: int):
-    """(axis, sign, g) for each clip plane ``sign * v[axis] <= g * w``, in llvmpipe's order.
-
-    Mesa's draw module (which llvmpipe uses without a guard band) clips against the view volume
-    in plane order +x, -x, +y, -y, near (z >= -w), far (z <= w). Clipping x and y at the
-    viewport itself also keeps window coordinates within [0, size], so that the fixed-point
-    edge functions stay exact.
-    """
-    return ((0, 1.0, 1.0), (0, -1.0, 1.0), (1, 1.0, 1.0), (1, -1.0, 1.0), (2, -1.0, 1.0), (2, 1.0, 1.0))
+# Mesa's clip planes in its order (draw_context.c), as (axis, sign): the plane keeps
+# ``sign * v[axis] <= w``: +x, -x, +y, -y, near (z >= -w), far (z <= w). llvmpipe enables
+# clipping with no guard band, so x and y are clipped at the viewport itself; that also keeps
+# window coordinates within [0, size] and the fixed-point edge functions exact.
+PLANES = ((0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0), (2, -1.0), (2, 1.0))
+_NMAX = 3 + len(PLANES)  # a triangle clipped by 6 planes has at most 9 vertices
+_FAN = _NMAX - 2  # ... and becomes a fan of at most 7 triangles
 
 
-def _outcodes(clip: np.ndarray, width: int, height: int) -> np.ndarray:
+def _plane_dist(v, axis, sign):
+    """Mesa's ``dot4(clip, plane)``: ``w - sign * v[axis]``, >= 0 inside."""
+    return v[..., 3] - sign * v[..., axis]
+
+
+def _outcodes(clip: np.ndarray) -> np.ndarray:
     """(V,) bit k set where a vertex lies outside clip plane k."""
     code = np.zeros(len(clip), np.int32)
-    for k, (axis, sign, g) in enumerate(_planes(width, height)):
-        code |= (sign * clip[:, axis] > g * clip[:, 3]).astype(np.int32) << k
+    for k, (axis, sign) in enumerate(PLANES):
+        code |= (_plane_dist(clip, axis, sign) < 0).astype(np.int32) << k
     return code
 
 
-@functools.partial(jax.jit, static_argnames=("width", "height"))
-def clip_triangles(tri_clip, *, width: int, height: int):
-    """Clip triangles against the view volume (Sutherland-Hodgman, Mesa's plane order).
+class ClipRecipe(NamedTuple):
+    """How the vertices of clipped triangles derive from the original three, stage by stage.
 
-    tri_clip: (N, 3, 4) float32 clip-space vertices of N triangles.
-    Returns (pos (N, 7, 3, 4), bary (N, 7, 3, 3), valid (N, 7)): each triangle as a fan of up to
-    7 triangles, their vertices' clip positions and barycentrics in the original triangle.
+    For each clip stage s and output slot: ``new = a + t (b - a)`` where ``fresh``, else a copy
+    of slot ``a`` (a, b index the previous stage's slots). ``fan`` (7, 3) picks the final fan.
+    Applying the recipe to any per-vertex attribute gives exactly the driver's clipped values.
+    """
+
+    a: jax.Array  # (S, N, 9) int32
+    b: jax.Array  # (S, N, 9) int32
+    t: jax.Array  # (S, N, 9) float32
+    fresh: jax.Array  # (S, N, 9) bool: a new vertex made at this stage
+    new_vertex: jax.Array  # (N, 7, 3) bool: the fan vertex is a new (clipped) vertex
+    valid: jax.Array  # (N, 7) bool: fan triangle exists
+
+
+def _lerp(a, t, b):
+    """Mesa's ``LINTERP(t, out, in) = out + t * (in - out)`` in float32, unfused."""
+    return a + mul32(t[..., None], b - a)
+
+
+def apply_recipe(recipe: ClipRecipe, corner):
+    """(N, 3, C) attribute at the original corners -> (N, 7, 3, C) at the clipped fans' corners."""
+    n, _, c = corner.shape
+    poly = jnp.zeros((n, _NMAX, c), corner.dtype).at[:, :3].set(corner)
+    for s in range(recipe.a.shape[0]):
+        a = jnp.take_along_axis(poly, recipe.a[s][..., None], axis=1)
+        b = jnp.take_along_axis(poly, recipe.b[s][..., None], axis=1)
+        poly = jnp.where(recipe.fresh[s][..., None], _lerp(a, recipe.t[s], b), a)
+    j = jnp.arange(1, _NMAX - 1)
+    fan = jnp.stack([j, j + 1, jnp.zeros_like(j)], axis=1)  # Mesa's emit_poly: (p[i-1], p[i], p[0])
+    return poly[:, fan]
+
+
+@jax.jit
+def clip_triangles(tri_clip, mask):
+    """Clip triangles against the view volume with the arithmetic of Mesa's clipper.
+
+    tri_clip: (N, 3, 4) float32 clip-space vertices; mask: (N,) int32 the OR of the three
+    vertices' outcodes (only those planes are applied, as in Mesa). Sutherland-Hodgman per
+    plane; the new vertex on an edge is interpolated from the end nearer the plane (Mesa 22's
+    choice, which also makes an edge shared by two triangles clip identically in both).
+    Returns (recipe, fan positions (N, 7, 3, 4)).
     """
     n = tri_clip.shape[0]
-    nmax = 3 + 6  # a triangle clipped by 6 planes has at most 9 vertices
-    eye3 = jnp.broadcast_to(jnp.eye(3, dtype=tri_clip.dtype), (n, 3, 3))
-    poly = jnp.zeros((n, nmax, 7), tri_clip.dtype).at[:, :3].set(jnp.concatenate([tri_clip, eye3], -1))
+    poly = jnp.zeros((n, _NMAX, 4), tri_clip.dtype).at[:, :3].set(tri_clip)
     count = jnp.full((n,), 3, jnp.int32)
+    slots = jnp.arange(_NMAX)[None, :]
     rows = jnp.arange(n)[:, None]
-    for axis, sign, g in _planes(width, height):
-        cur = poly
-        nxt_i = jnp.arange(nmax)[None, :] + 1
-        nxt_i = jnp.where(nxt_i < count[:, None], nxt_i, 0)
-        nxt = jnp.take_along_axis(poly, nxt_i[..., None], axis=1)
-        dist = lambda p: g * p[..., 3] - sign * p[..., axis]  # noqa: E731
-        d_c, d_n = dist(cur), dist(nxt)
-        live = jnp.arange(nmax)[None, :] < count[:, None]
-        in_c, in_n = d_c >= 0, d_n >= 0
-        # As Mesa's clipper: the new vertex is interpolated from the *outside* end,
-        # ``out + t (in - out)`` with ``t = d_out / (d_out - d_in)``, so an edge shared by two
-        # triangles yields the same new vertex in both.
-        o = jnp.where(in_c[..., None], nxt, cur)
-        i = jnp.where(in_c[..., None], cur, nxt)
-        d_o, d_i = jnp.where(in_c, d_n, d_c), jnp.where(in_c, d_c, d_n)
-        denom = d_o - d_i
-        t = d_o / jnp.where(denom != 0, denom, 1.0)
-        x = o + t[..., None] * (i - o)
-        emit_c = live & in_c
-        emit_x = live & (in_c != in_n)
-        cand = jnp.stack([cur, x], axis=2).reshape(n, 2 * nmax, 7)
-        emit = jnp.stack([emit_c, emit_x], axis=2).reshape(n, 2 * nmax)
-        pos = jnp.cumsum(emit, axis=1) - 1
-        pos = jnp.where(emit, pos, nmax)  # out of range: dropped
-        poly = jnp.zeros_like(poly).at[rows, pos].set(cand, mode="drop")
-        count = jnp.sum(emit, axis=1).astype(jnp.int32)
-    j = jnp.arange(1, nmax - 1)  # fan (0, j, j + 1)
-    idx = jnp.stack([jnp.zeros_like(j), j, j + 1], axis=1)  # (7, 3)
-    fan = poly[:, idx]  # (N, 7, 3, 7)
+    stages = []
+    for k, (axis, sign) in enumerate(PLANES):
+        active = ((mask >> k) & 1).astype(bool) & (count >= 3)
+        nxt_i = jnp.where(slots + 1 < count[:, None], slots + 1, 0)
+        prev, nxt = poly, jnp.take_along_axis(poly, nxt_i[..., None], axis=1)
+        d_p, d_v = _plane_dist(prev, axis, sign), _plane_dist(nxt, axis, sign)
+        live = slots < count[:, None]
+        in_p, in_v = d_p >= 0, d_v >= 0
+        anchor_v = jnp.where(in_p, -d_v < d_p, ~(-d_p < d_v))
+        denom = d_v - d_p
+        denom = jnp.where(denom != 0, denom, 1.0)
+        t = jnp.where(anchor_v, d_v / denom, -d_p / denom)
+        ia = jnp.where(anchor_v, nxt_i, slots)
+        ib = jnp.where(anchor_v, slots, nxt_i)
+        emit_p = live & in_p
+        emit_x = live & (in_p != in_v)
+        # candidates in output order: slot i's own vertex, then the new one on edge (i, i+1)
+        cand_a = jnp.stack([jnp.broadcast_to(slots, (n, _NMAX)), ia], axis=2).reshape(n, 2 * _NMAX)
+        cand_b = jnp.stack([jnp.broadcast_to(slots, (n, _NMAX)), ib], axis=2).reshape(n, 2 * _NMAX)
+        cand_t = jnp.stack([jnp.zeros_like(t), t], axis=2).reshape(n, 2 * _NMAX)
+        cand_f = jnp.stack([jnp.zeros_like(emit_x), jnp.ones_like(emit_x)], axis=2).reshape(n, 2 * _NMAX)
+        emit = jnp.stack([emit_p, emit_x], axis=2).reshape(n, 2 * _NMAX)
+        pos = jnp.where(emit, jnp.cumsum(emit, axis=1) - 1, _NMAX)  # out of range: dropped
+        put = lambda cand, fill: jnp.full((n, _NMAX), fill, cand.dtype).at[rows, pos].set(cand, mode="drop")  # noqa: E731
+        a, b, tt, fr = put(cand_a, 0), put(cand_b, 0), put(cand_t, 0.0), put(cand_f, False)
+        # an inactive stage copies every slot unchanged
+        a = jnp.where(active[:, None], a, slots)
+        b = jnp.where(active[:, None], b, slots)
+        fr = fr & active[:, None]
+        count = jnp.where(active, jnp.sum(emit, axis=1), count).astype(jnp.int32)
+        stage = (a, b, tt, fr)
+        stages.append(stage)
+        pa = jnp.take_along_axis(poly, a[..., None], axis=1)
+        pb = jnp.take_along_axis(poly, b[..., None], axis=1)
+        poly = jnp.where(fr[..., None], _lerp(pa, tt, pb), pa)
+    a, b, tt, fr = (jnp.stack(x) for x in zip(*stages))
+    # which final slots are new vertices: follow copies back through the stages
+    new = jnp.zeros((n, _NMAX), bool)
+    for s in range(len(PLANES)):
+        new = jnp.where(fr[s], True, jnp.take_along_axis(new, a[s], axis=1))
+    j = jnp.arange(1, _NMAX - 1)
+    fan = jnp.stack([j, j + 1, jnp.zeros_like(j)], axis=1)
     valid = (j[None, :] + 1) < count[:, None]
-    return fan[..., :4], fan[..., 4:], valid
+    recipe = ClipRecipe(a, b, tt, fr, new[:, fan], valid)
+    return recipe, poly[:, fan]
 
 
-# --- setup: window coordinates, snapping, bounding boxes -------------------------------------
+# --- setup: window coordinates, snapping, vertex order, sample boxes --------------------------
 
 
-class _Prims(NamedTuple):
-    X: jax.Array  # (P, 3) int64 snapped window x, 1/256 pixel: coverage
+class Prims(NamedTuple):
+    """The primitives the rasterizer draws: every input triangle, then the clipped fans.
+
+    Index p < T is triangle p drawn unclipped (valid only if it needed no clipping); index
+    T + 7 s + j is fan triangle j of the s-th clipped triangle. Two vertex orders: the
+    counter-clockwise one for coverage (X, Y), and the driver's setup order for the planes of
+    depth and attributes (xs, ys, zs, oow), with ``perm`` mapping setup corner -> prim corner.
+    """
+
+    X: jax.Array  # (P, 3) int64 snapped window x (1/256 px), counter-clockwise
     Y: jax.Array  # (P, 3) int64
-    xw: jax.Array  # (P, 3) float32 window x before snapping: depth and attributes
-    yw: jax.Array  # (P, 3) float32
-    z: jax.Array  # (P, 3) float32 window z
-    inv_w: jax.Array  # (P, 3) float32 1 / clip w
-    bary: jax.Array  # (P, 3, 3) barycentrics of each vertex in the original triangle
-    area: jax.Array  # (P,) int64 twice the signed area (> 0 after reordering)
-    bbox: jax.Array  # (P, 4) int32 sample index box i0, i1, j0, j1 (inclusive)
+    xs: jax.Array  # (P, 3) float32 window x, setup order
+    ys: jax.Array  # (P, 3) float32 window y
+    zs: jax.Array  # (P, 3) float32 window z
+    oow: jax.Array  # (P, 3) float32 1 / clip w
+    perm: jax.Array  # (P, 3) int32 setup corner -> prim corner
+    bbox: jax.Array  # (P, 4) int32 sample box i0, i1, j0, j1 (inclusive)
     valid: jax.Array  # (P,) bool
 
 
-def _setup(pos, bary, valid, width, height):
-    """Window coordinates, snapping, orientation and sample boxes for (P, 3, 4) clip positions."""
+def _window(pos, new_vertex, width, height):
+    """Clip -> window coordinates as llvmpipe computes them.
+
+    Vertices from the vertex shader: ``fma(x * (1/w), W/2, W/2)`` (the draw module's LLVM code
+    fuses the viewport transform); vertices made by the clipper: ``((x * (1/w)) * W/2) + W/2``
+    (C code, unfused). z likewise with scale and offset 1/2.
+    """
+    oow = jnp.float32(1.0) / pos[..., 3]
+    out = []
+    for axis, half in ((0, width / 2), (1, height / 2), (2, 0.5)):
+        h = jnp.float32(half)
+        ndc = pos[..., axis] * oow
+        fused = fma32(ndc, jnp.broadcast_to(h, ndc.shape), jnp.broadcast_to(h, ndc.shape))
+        plain = mul32(ndc, jnp.broadcast_to(h, ndc.shape)) + h
+        out.append(jnp.where(new_vertex, plain, fused))
+    return (*out, oow)
+
+
+def _setup(pos, new_vertex, valid, width, height):
+    """(P, 3, 4) clip positions -> `Prims`."""
     w = pos[..., 3]
-    inv_w = jnp.float32(1.0) / jnp.where(valid[:, None], w, 1.0).astype(jnp.float32)
-    hw, hh = jnp.float32(width / 2), jnp.float32(height / 2)
-    xw = (pos[..., 0] * inv_w) * hw + hw
-    yw = (pos[..., 1] * inv_w) * hh + hh
-    zw = (pos[..., 2] * inv_w) * jnp.float32(0.5) + jnp.float32(0.5)
+    pos = jnp.where(valid[:, None, None], pos, jnp.array([0.0, 0.0, 0.0, 1.0], pos.dtype))
+    xw, yw, zw, oow = _window(pos, new_vertex, width, height)
     X = jnp.round(xw * jnp.float32(ONE)).astype(jnp.int64)
     Y = jnp.round(yw * jnp.float32(ONE)).astype(jnp.int64)
     area = (X[:, 1] - X[:, 0]) * (Y[:, 2] - Y[:, 0]) - (X[:, 2] - X[:, 0]) * (Y[:, 1] - Y[:, 0])
-    # Counter-clockwise order for every triangle: swap vertices 1 and 2 of clockwise ones.
-    cw = area < 0
-    perm = jnp.where(cw[:, None], jnp.array([0, 2, 1]), jnp.array([0, 1, 2]))
-    take = lambda a: jnp.take_along_axis(a, perm.reshape(perm.shape + (1,) * (a.ndim - 2)), axis=1)  # noqa: E731
-    X, Y, xw, yw, zw, inv_w, bary = (take(a) for a in (X, Y, xw, yw, zw, inv_w, bary))
-    area = jnp.abs(area)
+    ccw = area > 0
+    # coverage: counter-clockwise order (swap 1 and 2 of clockwise triangles)
+    cov = jnp.where(ccw[:, None], jnp.array([0, 1, 2]), jnp.array([0, 2, 1]))
+    X, Y = jnp.take_along_axis(X, cov, 1), jnp.take_along_axis(Y, cov, 1)
+    # planes: llvmpipe sets a counter-clockwise triangle up as (v1, v0, v2), a clockwise one as is
+    perm = jnp.where(ccw[:, None], jnp.array([1, 0, 2]), jnp.array([0, 1, 2])).astype(jnp.int32)
+    xs, ys, zs, oow = (jnp.take_along_axis(a, perm, 1) for a in (xw, yw, zw, oow))
     i0 = (jnp.min(X, 1) - HALF + ONE - 1) // ONE
     i1 = (jnp.max(X, 1) - HALF) // ONE
     j0 = (jnp.min(Y, 1) - HALF + ONE - 1) // ONE
     j1 = (jnp.max(Y, 1) - HALF) // ONE
     i0, j0 = jnp.maximum(i0, 0), jnp.maximum(j0, 0)
     i1, j1 = jnp.minimum(i1, width - 1), jnp.minimum(j1, height - 1)
-    valid = valid & (area > 0) & (i1 >= i0) & (j1 >= j0)
+    valid = valid & (area != 0) & (i1 >= i0) & (j1 >= j0) & jnp.all(w > 0, axis=1)
     bbox = jnp.stack([i0, i1, j0, j1], axis=1).astype(jnp.int32)
-    return _Prims(X, Y, xw, yw, zw, inv_w, bary, area, bbox, valid)
+    return Prims(X, Y, xs, ys, zs, oow, perm, bbox, valid)
 
 
 @functools.partial(jax.jit, static_argnames=("width", "height"))
-def _setup_all(clip, faces, direct, cl_pos, cl_bary, cl_valid, *, width, height):
-    """Primitives: every input triangle (valid where drawn unclipped), then the clipped fans."""
+def _setup_all(clip, faces, direct, cl_pos, recipe: ClipRecipe, *, width, height):
     tri_pos = clip[faces]  # (T, 3, 4)
-    eye3 = jnp.broadcast_to(jnp.eye(3, dtype=clip.dtype), tri_pos.shape[:1] + (3, 3))
     pos = jnp.concatenate([tri_pos, cl_pos.reshape(-1, 3, 4)], axis=0)
-    bary = jnp.concatenate([eye3, cl_bary.reshape(-1, 3, 3)], axis=0)
-    valid = jnp.concatenate([direct, cl_valid.reshape(-1)], axis=0)
-    return _setup(pos, bary, valid, width, height)
+    new = jnp.concatenate([jnp.zeros(tri_pos.shape[:2], bool), recipe.new_vertex.reshape(-1, 3)], axis=0)
+    valid = jnp.concatenate([direct, recipe.valid.reshape(-1)], axis=0)
+    return _setup(pos, new, valid, width, height)
+
+
+# --- planes: depth and attributes, as llvmpipe sets them up and evaluates them ------------------
+
+
+def plane_coefficients(xs, ys, a):
+    """llvmpipe's plane setup for values ``a`` (..., 3) at corners (xs, ys) (..., 3), setup order.
+
+    Returns (a0, dadx, dady), the plane ``a0 + dadx x + dady y`` over integer pixel indices
+    (the 0.5 pixel-centre offset is folded into a0, as llvmpipe does).
+    """
+    h = jnp.float32(0.5)
+    x0c, y0c = xs[..., 0] - h, ys[..., 0] - h
+    dx01, dy01 = xs[..., 0] - xs[..., 1], ys[..., 0] - ys[..., 1]
+    dx20, dy20 = xs[..., 2] - xs[..., 0], ys[..., 2] - ys[..., 0]
+    det = mul32(dx01, dy20) - mul32(dy01, dx20)
+    ooa = jnp.float32(1.0) / jnp.where(det != 0, det, 1.0)
+    dx20o, dy20o, dx01o, dy01o = (mul32(v, ooa) for v in (dx20, dy20, dx01, dy01))
+    da01, da20 = a[..., 0] - a[..., 1], a[..., 2] - a[..., 0]
+    dadx = mul32(da01, dy20o) - mul32(da20, dy01o)
+    dady = mul32(da20, dx01o) - mul32(da01, dx20o)
+    a0 = a[..., 0] - (mul32(dadx, x0c) + mul32(dady, y0c))
+    return a0, dadx, dady
+
+
+def plane_eval(coef, i, j):
+    """Evaluate a plane at integer pixel (i, j): ``fma(dady, j, fma(dadx, i, a0))``."""
+    a0, dadx, dady = coef
+    fi, fj = i.astype(jnp.float32), j.astype(jnp.float32)
+    return fma32(dady, fj, fma32(dadx, fi, a0))
+
+
+def perspective_eval(xs, ys, oow, values, i, j):
+    """A varying at pixel (i, j): ``plane(a/w) * (1 / plane(1/w))`` as llvmpipe computes it.
+
+    xs, ys, oow: (..., 3) setup-order corners; values: (..., 3, C) at those corners.
+    """
+    q = plane_eval(plane_coefficients(xs, ys, oow), i, j)
+    a = plane_eval(plane_coefficients(xs[..., None, :], ys[..., None, :], mul32(jnp.moveaxis(values, -2, -1), oow[..., None, :])),
+                   i[..., None], j[..., None])
+    return mul32(a, (jnp.float32(1.0) / q)[..., None])
 
 
 # --- coverage and depth ---------------------------------------------------------------------
@@ -245,29 +366,13 @@ def _tie_bias(X, Y):
     return out
 
 
-def _screen_weights(xw, yw, px, py):
-    """Screen-space barycentrics at samples from the *unsnapped* window positions, in float64.
-
-    llvmpipe sets up depth and attribute planes from the float vertex positions; only coverage
-    uses the snapped ones. xw, yw: (..., 3); px, py: sample positions in pixels.
-    """
-    x, y = xw.astype(jnp.float64), yw.astype(jnp.float64)
-
-    def e(a, b):
-        return (x[..., b] - x[..., a]) * (py - y[..., a]) - (y[..., b] - y[..., a]) * (px - x[..., a])
-
-    area = (x[..., 1] - x[..., 0]) * (y[..., 2] - y[..., 0]) - (x[..., 2] - x[..., 0]) * (y[..., 1] - y[..., 0])
-    area = jnp.where(area != 0, area, 1.0)
-    return e(1, 2) / area, e(2, 0) / area, e(0, 1) / area
-
-
 def _depth_key(z):
-    """Window z in [0, 1] -> the 24-bit depth buffer value."""
-    return jnp.round(jnp.clip(z, 0.0, 1.0) * jnp.float32(DEPTH_MAX)).astype(jnp.int64)
+    """Window z -> the 24-bit depth buffer value: round-half-even of fp32(z * (2^24 - 1))."""
+    return jnp.round(mul32(jnp.clip(z, 0.0, 1.0), jnp.full(z.shape, DEPTH_MAX, jnp.float32))).astype(jnp.int64)
 
 
 @functools.partial(jax.jit, static_argnames=("sx", "sy", "width", "height"), donate_argnames=("buf",))
-def _cover(buf, prims: _Prims, order, idx, *, sx: int, sy: int, width: int, height: int):
+def _cover(buf, prims: Prims, order, idx, *, sx: int, sy: int, width: int, height: int):
     """Depth-test the triangles ``idx`` (nchunks, n) over (sy, sx) windows into ``buf``."""
     ii = jnp.arange(sx, dtype=jnp.int32)
     jj = jnp.arange(sy, dtype=jnp.int32)
@@ -275,8 +380,7 @@ def _cover(buf, prims: _Prims, order, idx, *, sx: int, sy: int, width: int, heig
     def step(buf, ids):
         ok = ids >= 0
         ids = jnp.where(ok, ids, 0)
-        X, Y, z, bb = prims.X[ids], prims.Y[ids], prims.z[ids], prims.bbox[ids]
-        xw, yw = prims.xw[ids], prims.yw[ids]
+        X, Y, bb = prims.X[ids], prims.Y[ids], prims.bbox[ids]
         ok = ok & prims.valid[ids]
         pi = bb[:, 0, None, None] + ii[None, None, :]  # (n, 1, sx)
         pj = bb[:, 2, None, None] + jj[None, :, None]  # (n, sy, 1)
@@ -287,9 +391,10 @@ def _cover(buf, prims: _Prims, order, idx, *, sx: int, sy: int, width: int, heig
         e0, e1, e2 = _edges(Xb, Yb, px, py)
         b0, b1, b2 = _tie_bias(Xb, Yb)
         inside = inside_box & (e0 + b0 >= 0) & (e1 + b1 >= 0) & (e2 + b2 >= 0)
-        w0, w1, w2 = _screen_weights(xw[:, None, None, :], yw[:, None, None, :], pi + 0.5, pj + 0.5)
-        zs = w0 * z[:, None, None, 0] + w1 * z[:, None, None, 1] + w2 * z[:, None, None, 2]
-        d = _depth_key(zs.astype(jnp.float32))
+        a0, dzdx, dzdy = plane_coefficients(prims.xs[ids], prims.ys[ids], prims.zs[ids])
+        z = plane_eval((a0[:, None, None], dzdx[:, None, None], dzdy[:, None, None]),
+                       jnp.broadcast_to(pi, inside.shape), jnp.broadcast_to(pj, inside.shape))
+        d = _depth_key(z)
         inside = inside & (d < DEPTH_MAX)  # LESS against the cleared depth 1.0
         key = (d << 32) | order[ids][:, None, None].astype(jnp.int64)
         pix = jnp.where(inside, pj * width + pi, width * height)
@@ -299,28 +404,70 @@ def _cover(buf, prims: _Prims, order, idx, *, sx: int, sy: int, width: int, heig
     return buf
 
 
+class Fragments(NamedTuple):
+    """Per-pixel result of rasterization, rows in GL order (row 0 = bottom).
+
+    tri: (H, W) int32 winning triangle index, -1 where nothing was drawn.
+    bary: (H, W, 3) float32 perspective-correct barycentrics of the triangle's three vertices.
+    depth: (H, W) float32 window-space depth z_w in [0, 1] (1 where nothing was drawn).
+    mask: (H, W) bool coverage.
+    prim: (H, W) int32 the primitive (a triangle, or one triangle of a clipped one's fan).
+    prims, recipe, clip_tri: the primitive table, the clipping recipe and the original triangle
+    of each clipped slot, which `difflight.interpolate` needs to interpolate varyings exactly
+    as the driver does.
+    """
+
+    tri: jax.Array
+    bary: jax.Array
+    depth: jax.Array
+    mask: jax.Array
+    prim: jax.Array
+    prims: Prims
+    recipe: ClipRecipe
+    clip_tri: jax.Array
+
+
+def _screen_weights(xs, ys, px, py):
+    """Screen-space barycentrics (setup order) at pixel centres, in float64."""
+    x, y = xs.astype(jnp.float64), ys.astype(jnp.float64)
+
+    def e(a, b):
+        return (x[..., b] - x[..., a]) * (py - y[..., a]) - (y[..., b] - y[..., a]) * (px - x[..., a])
+
+    area = (x[..., 1] - x[..., 0]) * (y[..., 2] - y[..., 0]) - (x[..., 2] - x[..., 0]) * (y[..., 1] - y[..., 0])
+    area = jnp.where(area != 0, area, 1.0)
+    return jnp.stack([e(1, 2) / area, e(2, 0) / area, e(0, 1) / area], -1)
+
+
 @functools.partial(jax.jit, static_argnames=("width", "height", "ntri"))
-def _resolve(buf, prims: _Prims, clip_slot, *, width: int, height: int, ntri: int):
+def _resolve(buf, prims: Prims, recipe: ClipRecipe, clip_slot, clip_tri, *, width: int, height: int, ntri: int):
     """Winning keys -> `Fragments` (GL row order)."""
     mask = buf != _EMPTY
     order = jnp.where(mask, buf & 0xFFFFFFFF, 0)
     tri = (order // SUB_TRIS).astype(jnp.int32)
     sub = (order % SUB_TRIS).astype(jnp.int32)
     slot = clip_slot[tri]
-    prim = jnp.where(slot >= 0, ntri + slot * 7 + sub, tri)
-    xw, yw, z, inv_w, bary = (a[prim] for a in (prims.xw, prims.yw, prims.z, prims.inv_w, prims.bary))
-    j, i = jnp.divmod(jnp.arange(width * height), width)
-    b = jnp.stack(_screen_weights(xw, yw, i + 0.5, j + 0.5), -1)
-    depth = jnp.sum(b * z, -1)
-    bw = b * inv_w
-    bp = bw / jnp.sum(bw, -1, keepdims=True)
-    bary_orig = jnp.einsum("pk,pkv->pv", bp, bary)
-    tri = jnp.where(mask, tri, -1)
-    bary_orig = jnp.where(mask[:, None], bary_orig, 0.0)
-    depth = jnp.where(mask, depth, 1.0)
+    prim = jnp.where(slot >= 0, ntri + slot * _FAN + sub, tri).astype(jnp.int32)
+    j, i = jnp.divmod(jnp.arange(width * height, dtype=jnp.int32), width)
+    xs, ys, zs, oow, perm = (a[prim] for a in (prims.xs, prims.ys, prims.zs, prims.oow, prims.perm))
+    depth = plane_eval(plane_coefficients(xs, ys, zs), i, j)
+    # barycentrics of the original triangle: perspective-correct weights of the setup corners,
+    # mapped to prim corners, then through the clipped corners' own barycentrics
+    b = _screen_weights(xs, ys, i + 0.5, j + 0.5) * oow
+    b = b / jnp.sum(b, -1, keepdims=True)
+    corner_bary = jnp.concatenate([jnp.broadcast_to(jnp.eye(3, dtype=jnp.float32), (ntri, 3, 3)),
+                                   apply_recipe(recipe, jnp.broadcast_to(jnp.eye(3, dtype=jnp.float32), (clip_tri.shape[0], 3, 3))).reshape(-1, 3, 3)], 0)
+    cb = jnp.take_along_axis(corner_bary[prim], perm[..., None], axis=1)  # setup order
+    bary = jnp.einsum("pk,pkv->pv", b, cb.astype(jnp.float64))
     shape = (height, width)
-    return Fragments(tri.reshape(shape), bary_orig.astype(jnp.float32).reshape(shape + (3,)),
-                     depth.astype(jnp.float32).reshape(shape), mask.reshape(shape))
+    return Fragments(
+        tri=jnp.where(mask, tri, -1).reshape(shape),
+        bary=jnp.where(mask[:, None], bary, 0.0).astype(jnp.float32).reshape(shape + (3,)),
+        depth=jnp.where(mask, depth, 1.0).astype(jnp.float32).reshape(shape),
+        mask=mask.reshape(shape),
+        prim=jnp.where(mask, prim, 0).reshape(shape),
+        prims=prims, recipe=recipe, clip_tri=clip_tri,
+    )
 
 
 # --- driver ---------------------------------------------------------------------------------
@@ -346,28 +493,25 @@ def rasterize(clip, faces, width: int, height: int) -> Fragments:
         clip = jnp.asarray(clip, jnp.float32)
         faces_np = np.asarray(faces, np.int32)
         ntri = len(faces_np)
-        code = _outcodes(np.asarray(clip), width, height)[faces_np]  # (T, 3)
+        code = _outcodes(np.asarray(clip))[faces_np]  # (T, 3)
         culled = (code[:, 0] & code[:, 1] & code[:, 2]) != 0  # all outside one plane
-        needs = ~culled & ((code[:, 0] | code[:, 1] | code[:, 2]) != 0)
+        tri_mask = code[:, 0] | code[:, 1] | code[:, 2]
+        needs = ~culled & (tri_mask != 0)
         direct = ~culled & ~needs
         cl_ids = np.flatnonzero(needs).astype(np.int32)
         clip_slot = np.full(ntri, -1, np.int32)
         clip_slot[cl_ids] = np.arange(len(cl_ids), dtype=np.int32)
         ncl = _pow2(len(cl_ids)) if len(cl_ids) else 0
         faces_j = jnp.asarray(faces_np)
-        if ncl:
-            padded = _pad(cl_ids, ncl)
-            cl_tri = clip[faces_j[jnp.maximum(padded, 0)]]
-            cl_pos, cl_bary, cl_valid = clip_triangles(cl_tri, width=width, height=height)
-            cl_valid = cl_valid & jnp.asarray(padded >= 0)[:, None]
-        else:
-            cl_pos = jnp.zeros((0, 7, 3, 4), jnp.float32)
-            cl_bary = jnp.zeros((0, 7, 3, 3), jnp.float32)
-            cl_valid = jnp.zeros((0, 7), bool)
-        prims = _setup_all(clip, faces_j, jnp.asarray(direct), cl_pos, cl_bary, cl_valid, width=width, height=height)
-        # Draw order: triangle t's sub-triangle j has order 8 t + j.
-        tri_of = np.concatenate([np.arange(ntri), np.repeat(_pad(cl_ids, ncl), 7)]).astype(np.int64)
-        sub_of = np.concatenate([np.zeros(ntri, np.int64), np.tile(np.arange(7), ncl)])
+        padded = _pad(cl_ids, ncl)
+        cl_tri = clip[faces_j[jnp.maximum(jnp.asarray(padded), 0)]] if ncl else jnp.zeros((0, 3, 4), jnp.float32)
+        cl_mask = np.where(padded >= 0, tri_mask[np.maximum(padded, 0)], 0).astype(np.int32) if ncl else np.zeros(0, np.int32)
+        recipe, cl_pos = clip_triangles(cl_tri, jnp.asarray(cl_mask))
+        recipe = recipe._replace(valid=recipe.valid & jnp.asarray(padded >= 0)[:, None])
+        prims = _setup_all(clip, faces_j, jnp.asarray(direct), cl_pos, recipe, width=width, height=height)
+        # draw order: triangle t's fan triangle j has order 8 t + j
+        tri_of = np.concatenate([np.arange(ntri), np.repeat(np.maximum(padded, 0), _FAN)]).astype(np.int64)
+        sub_of = np.concatenate([np.zeros(ntri, np.int64), np.tile(np.arange(_FAN), ncl)])
         order = jnp.asarray(tri_of * SUB_TRIS + sub_of)
         bbox = np.asarray(prims.bbox)
         valid = np.asarray(prims.valid)
@@ -390,4 +534,5 @@ def rasterize(clip, faces, width: int, height: int) -> Fragments:
                 nchunks = _pow2(-(-len(members) // n))
                 grid = _pad(members, n * nchunks).reshape(nchunks, n)
                 buf = _cover(buf, prims, order, jnp.asarray(grid), sx=sx, sy=sy, width=width, height=height)
-        return _resolve(buf, prims, jnp.asarray(clip_slot), width=width, height=height, ntri=ntri)
+        return _resolve(buf, prims, recipe, jnp.asarray(clip_slot), jnp.asarray(np.maximum(padded, 0)),
+                        width=width, height=height, ntri=ntri)

@@ -19,7 +19,7 @@ from . import interpolate as interp_mod
 from . import raster
 from .errors import InputError
 from .image import finish
-from .reflect import REFLECTION, light_vector, normalize
+from .reflect import REFLECTION, light_vector
 from .scene import Scene
 
 PARAM_NAMES = ("color", "ambient", "shininess", "k", "toon_levels", "toon_thresholds", "light_direction", "light_position")
@@ -86,11 +86,11 @@ def shade(model: str, interp: str, light: str, fixed: Fixed, params: dict):
     surf = fixed.surface
     f = REFLECTION[model]
     if interp == "gouraud":
-        pos, n = surf.vertex_position, surf.vertex_normal
-        color = interp_mod.gouraud(f(n, light_vector(light, pos, fixed.light_matrix, params), normalize(-pos), params), surf)
+        pos, n, v = surf.vertex_position, surf.vertex_normal, surf.vertex_view
+        color = interp_mod.gouraud(f(n, light_vector(light, pos, fixed.light_matrix, params), v, params), surf)
     else:
-        pos, n = surf.position, surf.normal
-        color = f(n, light_vector(light, pos, fixed.light_matrix, params), normalize(-pos), params)
+        pos, n, v = surf.position, surf.normal, surf.view
+        color = f(n, light_vector(light, pos, fixed.light_matrix, params), v, params)
     return finish(color, surf.mask, fixed.background)
 
 

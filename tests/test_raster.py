@@ -12,6 +12,7 @@ Python ints; `clip_from_fixed` turns them into clip-space positions that land ex
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 import pytest
@@ -97,8 +98,21 @@ def raster_one(tri, width, height):
     return rasterize(clip, np.array([[0, 1, 2]], np.int32), width, height)
 
 
-def as_np(fr: Fragments):
-    return Fragments(*(np.asarray(a) for a in fr))
+class Frag(NamedTuple):
+    tri: np.ndarray
+    bary: np.ndarray
+    depth: np.ndarray
+    mask: np.ndarray
+
+
+def as_np(fr: Fragments) -> Frag:
+    """The four per-pixel fields of `Fragments` as NumPy arrays (other fields are ignored)."""
+    assert isinstance(fr, Fragments)
+    out = Frag(*(np.asarray(getattr(fr, k)) for k in Frag._fields))
+    H, W = out.mask.shape
+    assert out.tri.shape == (H, W) and out.bary.shape == (H, W, 3) and out.depth.shape == (H, W)
+    assert out.mask.dtype == bool
+    return out
 
 
 def pixel_set(mask):
@@ -343,9 +357,11 @@ def test_fan_watertight(fan):
                     break
             assert count[j, i] == (1 if inside else 0), (i, j, count[j, i], inside)
     # All triangles in one draw: the union, and each sample's owner, as the model says.
-    verts = [c] + pts
-    index = {v: k for k, v in enumerate(verts)}
-    faces = np.array([[index[v] for v in t] for t in tris], np.int32)
+    # (padded to 9 vertices and 8 faces with zero-area triangles, so that fans of any size
+    # share one compiled shape)
+    verts = [c] + pts + [c] * (8 - n)
+    index = {v: k for k, v in enumerate(verts[: n + 1])}
+    faces = np.array([[index[v] for v in t] for t in tris] + [[0, 0, 0]] * (8 - n), np.int32)
     fr = as_np(rasterize(clip_from_fixed(verts, W, H), faces, W, H))
     owner = np.full((H, W), -1)
     for t, tri in enumerate(tris):
@@ -663,8 +679,8 @@ def test_far_plane_clipping_partial():
     assert np.all(fr.depth[fr.mask] <= 1.0)
 
 
-def test_huge_triangle_guard_band():
-    """A triangle far larger than the viewport (clipped by the guard band) covers every pixel
+def test_huge_triangle_clipped():
+    """A triangle far larger than the viewport (clipped in x and y) covers every pixel
     with correct barycentrics."""
     W = H = 32
     big = np.array([[-1000.0, -1000.0], [3000.0, -1000.0], [-1000.0, 3000.0]])
