@@ -89,14 +89,15 @@ def _load(args):
 
 
 def cmd_render(args) -> int:
-    from . import image, render
+    from . import image
+    from .render import render, render_rgba  # not `from . import render`: the package's `render` is the function
 
     scene = _load(args)
     out = args.output
     if args.rgba:
-        img = render.render_rgba(scene)
+        img = render_rgba(scene)
     else:
-        img = render.render(scene)
+        img = render(scene)
     image.write_png(out, image.to_unorm8(img))
     print(out)
     return 0

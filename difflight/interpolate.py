@@ -25,8 +25,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .raster import ClipRecipe, Fragments, _mat_vec, apply_recipe, perspective_eval
-from .reflect import normalize
+from .fp32 import mat_vec, normalize
+from .raster import ClipRecipe, Fragments, apply_recipe, perspective_eval
 
 INTERPS = ("gouraud", "phong", "flat")
 
@@ -114,9 +114,8 @@ class Surface(NamedTuple):
 
 def eye_space(vertices, normals, mv, nmat):
     """The vertex shader's ``vVertex = uMVMatrix * vec4(p, 1)`` and ``vNormal = normalize(uNMatrix * n)``."""
-    v4 = _mat_vec(mv, jnp.concatenate([vertices, jnp.ones_like(vertices[:, :1])], axis=1))
-    n = normals[:, 0:1] * nmat[:, 0] + normals[:, 1:2] * nmat[:, 1] + normals[:, 2:3] * nmat[:, 2]
-    return v4, normalize(n)
+    v4 = mat_vec(mv, jnp.concatenate([vertices, jnp.ones_like(vertices[:, :1])], axis=1))
+    return v4, normalize(mat_vec(nmat, normals))
 
 
 def surface(interp: str, vertices, normals, face_normals, faces, mv, nmat, frags: Fragments) -> Surface:

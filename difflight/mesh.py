@@ -110,16 +110,32 @@ def load_mesh(path: str | os.PathLike) -> Mesh:
     if suffix not in MESH_SUFFIXES:
         raise InputError(f"mesh file {path}: expected one of {', '.join(MESH_SUFFIXES)}, got {suffix or 'no suffix'}")
     try:
-        loaded = trimesh.load(path, process=False, force="mesh")
+        # Not force="mesh": trimesh then copies each geometry without its cache, which drops the
+        # file's own normals. Bake a scene's transforms here instead, normals included.
+        loaded = trimesh.load(path, process=False)
+        if isinstance(loaded, trimesh.Scene):
+            parts = []
+            for node in loaded.graph.nodes_geometry:
+                transform, gname = loaded.graph[node]
+                parts.append((loaded.geometry[gname], np.asarray(transform, np.float64)))
+        else:
+            parts = [(loaded, np.eye(4))]
+        parts = [(g, t) for g, t in parts if isinstance(g, trimesh.Trimesh) and len(g.faces) > 0]
+        verts, faces, normals, offset = [], [], [], 0
+        for g, t in parts:
+            v = np.asarray(g.vertices, np.float64)
+            with np.errstate(all="ignore"):  # NaN / inf vertices are reported by make_mesh
+                verts.append(v @ t[:3, :3].T + t[:3, 3])
+            faces.append(np.asarray(g.faces, np.int64) + offset)
+            offset += len(v)
+            if "vertex_normals" in g._cache:  # the file's own normals (trimesh keeps them there)
+                normals.append(np.asarray(g.vertex_normals, np.float64) @ np.linalg.inv(t[:3, :3]))
     except Exception as exc:  # trimesh raises many kinds for corrupt files
         raise InputError(f"mesh file {path}: expected a readable {suffix[1:].upper()} mesh, got an error: {exc}") from None
-    faces = getattr(loaded, "faces", None)
-    if faces is None or len(faces) == 0:
+    if not parts:
         raise InputError(f"mesh file {path}: expected a mesh with at least one triangle, got no faces")
-    normals = None
-    if "vertex_normals" in loaded._cache:  # the file's own normals (trimesh keeps them there)
-        normals = np.asarray(loaded.vertex_normals)
-    return make_mesh(loaded.vertices, faces, normals, name=os.path.basename(path))
+    normals = np.concatenate(normals) if len(normals) == len(parts) else None
+    return make_mesh(np.concatenate(verts), np.concatenate(faces), normals, name=os.path.basename(path))
 
 
 def sphere(stacks: int = 32, slices: int = 64, radius: float = 1.0) -> Mesh:

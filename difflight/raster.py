@@ -49,6 +49,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from .fp32 import fma, mat_vec, mul
+
 SUBPIXEL_BITS = 8
 ONE = 1 << SUBPIXEL_BITS  # one pixel in fixed point
 HALF = ONE // 2
@@ -73,39 +75,11 @@ TIE_RULE = "bottom-left"
 # --- vertex stage ---------------------------------------------------------------------------
 
 
-def _mat_vec(m, v):
-    """``m * v`` for a 4x4 matrix and (N, 4) vectors, summed left to right in float32 like GLSL."""
-    return v[:, 0:1] * m[:, 0] + v[:, 1:2] * m[:, 1] + v[:, 2:3] * m[:, 2] + v[:, 3:4] * m[:, 3]
-
-
 @jax.jit
 def clip_positions(vertices, mv, proj):
     """(V, 3) object-space positions -> (V, 4) clip space, ``uPMatrix * (uMVMatrix * vec4(p, 1))``."""
     v = jnp.concatenate([vertices, jnp.ones_like(vertices[:, :1])], axis=1)
-    return _mat_vec(proj, _mat_vec(mv, v))
-
-
-# --- float32 arithmetic as the driver rounds it ---------------------------------------------
-#
-# XLA's CPU backend always allows contracting ``a * b + c`` into one fused multiply-add, which
-# rounds differently from the driver wherever the driver does not fuse. Where the driver's
-# rounding decides a pixel (setup and interpolation), products are formed exactly in float64
-# and rounded to float32 by `lax.reduce_precision` (integer operations LLVM cannot fuse
-# through), and the driver's own FMAs are emulated in float64. These need x64, which the
-# functions below enable locally; the values they return are float32.
-
-
-def mul32(a, b):
-    """float32 ``a * b``, rounded once, never fused with a following add."""
-    with jax.enable_x64(True):
-        p = a.astype(jnp.float64) * b.astype(jnp.float64)
-        return lax.reduce_precision(p, exponent_bits=8, mantissa_bits=23).astype(jnp.float32)
-
-
-def fma32(a, b, c):
-    """float32 ``fma(a, b, c)``: the exact ``a * b + c`` rounded once (via float64)."""
-    with jax.enable_x64(True):
-        return (a.astype(jnp.float64) * b.astype(jnp.float64) + c.astype(jnp.float64)).astype(jnp.float32)
+    return mat_vec(proj, mat_vec(mv, v))
 
 
 # --- clipping -------------------------------------------------------------------------------
@@ -150,7 +124,7 @@ class ClipRecipe(NamedTuple):
 
 def _lerp(a, t, b):
     """Mesa's ``LINTERP(t, out, in) = out + t * (in - out)`` in float32, unfused."""
-    return a + mul32(t[..., None], b - a)
+    return a + mul(t[..., None], b - a)
 
 
 def apply_recipe(recipe: ClipRecipe, corner):
@@ -263,8 +237,8 @@ def _window(pos, new_vertex, width, height):
     for axis, half in ((0, width / 2), (1, height / 2), (2, 0.5)):
         h = jnp.float32(half)
         ndc = pos[..., axis] * oow
-        fused = fma32(ndc, jnp.broadcast_to(h, ndc.shape), jnp.broadcast_to(h, ndc.shape))
-        plain = mul32(ndc, jnp.broadcast_to(h, ndc.shape)) + h
+        fused = fma(ndc, jnp.broadcast_to(h, ndc.shape), jnp.broadcast_to(h, ndc.shape))
+        plain = mul(ndc, jnp.broadcast_to(h, ndc.shape)) + h
         out.append(jnp.where(new_vertex, plain, fused))
     return (*out, oow)
 
@@ -317,13 +291,13 @@ def plane_coefficients(xs, ys, a):
     x0c, y0c = xs[..., 0] - h, ys[..., 0] - h
     dx01, dy01 = xs[..., 0] - xs[..., 1], ys[..., 0] - ys[..., 1]
     dx20, dy20 = xs[..., 2] - xs[..., 0], ys[..., 2] - ys[..., 0]
-    det = mul32(dx01, dy20) - mul32(dy01, dx20)
+    det = mul(dx01, dy20) - mul(dy01, dx20)
     ooa = jnp.float32(1.0) / jnp.where(det != 0, det, 1.0)
-    dx20o, dy20o, dx01o, dy01o = (mul32(v, ooa) for v in (dx20, dy20, dx01, dy01))
+    dx20o, dy20o, dx01o, dy01o = (mul(v, ooa) for v in (dx20, dy20, dx01, dy01))
     da01, da20 = a[..., 0] - a[..., 1], a[..., 2] - a[..., 0]
-    dadx = mul32(da01, dy20o) - mul32(da20, dy01o)
-    dady = mul32(da20, dx01o) - mul32(da01, dx20o)
-    a0 = a[..., 0] - (mul32(dadx, x0c) + mul32(dady, y0c))
+    dadx = mul(da01, dy20o) - mul(da20, dy01o)
+    dady = mul(da20, dx01o) - mul(da01, dx20o)
+    a0 = a[..., 0] - (mul(dadx, x0c) + mul(dady, y0c))
     return a0, dadx, dady
 
 
@@ -331,7 +305,7 @@ def plane_eval(coef, i, j):
     """Evaluate a plane at integer pixel (i, j): ``fma(dady, j, fma(dadx, i, a0))``."""
     a0, dadx, dady = coef
     fi, fj = i.astype(jnp.float32), j.astype(jnp.float32)
-    return fma32(dady, fj, fma32(dadx, fi, a0))
+    return fma(dady, fj, fma(dadx, fi, a0))
 
 
 def perspective_eval(xs, ys, oow, values, i, j):
@@ -340,9 +314,9 @@ def perspective_eval(xs, ys, oow, values, i, j):
     xs, ys, oow: (..., 3) setup-order corners; values: (..., 3, C) at those corners.
     """
     q = plane_eval(plane_coefficients(xs, ys, oow), i, j)
-    a = plane_eval(plane_coefficients(xs[..., None, :], ys[..., None, :], mul32(jnp.moveaxis(values, -2, -1), oow[..., None, :])),
+    a = plane_eval(plane_coefficients(xs[..., None, :], ys[..., None, :], mul(jnp.moveaxis(values, -2, -1), oow[..., None, :])),
                    i[..., None], j[..., None])
-    return mul32(a, (jnp.float32(1.0) / q)[..., None])
+    return mul(a, (jnp.float32(1.0) / q)[..., None])
 
 
 # --- coverage and depth ---------------------------------------------------------------------
@@ -368,7 +342,7 @@ def _tie_bias(X, Y):
 
 def _depth_key(z):
     """Window z -> the 24-bit depth buffer value: round-half-even of fp32(z * (2^24 - 1))."""
-    return jnp.round(mul32(jnp.clip(z, 0.0, 1.0), jnp.full(z.shape, DEPTH_MAX, jnp.float32))).astype(jnp.int64)
+    return jnp.round(mul(jnp.clip(z, 0.0, 1.0), jnp.full(z.shape, DEPTH_MAX, jnp.float32))).astype(jnp.int64)
 
 
 @functools.partial(jax.jit, static_argnames=("sx", "sy", "width", "height"), donate_argnames=("buf",))

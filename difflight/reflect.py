@@ -16,7 +16,8 @@ toon       ``A + C level(d)``: levels[0] if d > t[0], levels[1] if d > t[1], lev
 minnaert   ``A + C d^(1+k) max(1 - dot(N, V), 0)^(1-k)``
 =========  ======================================================================
 
-NaN safety, in value and gradient: `normalize` of a zero vector is zero and `safe_pow` of a base
+The arithmetic (`difflight.fp32`) rounds as the GL driver does, GLSL's ``pow`` included. NaN
+safety, in value and gradient: `normalize` of a zero vector is zero and `safe_pow` of a base
 <= 0 is zero, both with the double-``where`` pattern, so gradients stay finite at ``d = 0``,
 grazing and back-facing normals, and zero vectors.
 """
@@ -24,32 +25,10 @@ grazing and back-facing normals, and zero vectors.
 from __future__ import annotations
 
 import jax.numpy as jnp
-from jax import lax
+
+from .fp32 import dot, mat_vec, mul, normalize, reflect, safe_pow
 
 MODELS = ("lambert", "phong", "blinn", "toon", "minnaert")
-
-
-def dot(a, b):
-    """(..., 3) x (..., 3) -> (...) GLSL ``dot``, summed x + y + z in order."""
-    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
-
-
-def normalize(v):
-    """GLSL ``normalize`` (``v * inversesqrt(dot(v, v))``), zero for a zero vector, NaN-free gradient."""
-    d = dot(v, v)[..., None]
-    ok = d > 0
-    return jnp.where(ok, v * lax.rsqrt(jnp.where(ok, d, 1.0)), 0.0)
-
-
-def safe_pow(x, y):
-    """GLSL ``pow(x, y) = exp2(y * log2(x))`` for x > 0, and 0 for x <= 0 (where GLSL leaves it undefined)."""
-    ok = x > 0
-    return jnp.where(ok, jnp.exp2(y * jnp.log2(jnp.where(ok, x, 1.0))), 0.0)
-
-
-def reflect(i, n):
-    """GLSL ``reflect(I, N) = I - 2 dot(N, I) N``."""
-    return i - 2.0 * dot(n, i)[..., None] * n
 
 
 def lambert_term(N, L):
@@ -58,28 +37,26 @@ def lambert_term(N, L):
 
 
 def lambert(N, L, V, p):
-    d = lambert_term(N, L)
-    return p["ambient"] + p["color"] * d[..., None]
+    return p["ambient"] + mul(p["color"], lambert_term(N, L)[..., None])
 
 
 def phong(N, L, V, p):
     d = lambert_term(N, L)
     spec = safe_pow(jnp.maximum(dot(reflect(L, N), V), 0.0), p["shininess"])
-    return (p["ambient"] + p["color"] * d[..., None]) + p["color"] * spec[..., None]
+    return (p["ambient"] + mul(p["color"], d[..., None])) + mul(p["color"], spec[..., None])
 
 
 def blinn(N, L, V, p):
     d = lambert_term(N, L)
-    h = normalize(-L + V)
-    spec = safe_pow(jnp.maximum(dot(h, N), 0.0), p["shininess"])
-    return (p["ambient"] + p["color"] * d[..., None]) + p["color"] * spec[..., None]
+    spec = safe_pow(jnp.maximum(dot(normalize(-L + V), N), 0.0), p["shininess"])
+    return (p["ambient"] + mul(p["color"], d[..., None])) + mul(p["color"], spec[..., None])
 
 
 def toon(N, L, V, p):
     d = lambert_term(N, L)[..., None]
     t, lv = p["toon_thresholds"], p["toon_levels"]
     level = jnp.where(d > t[0], lv[0], jnp.where(d > t[1], lv[1], jnp.where(d > t[2], lv[2], lv[3])))
-    return p["ambient"] + p["color"] * level
+    return p["ambient"] + mul(p["color"], level)
 
 
 def minnaert(N, L, V, p):
@@ -87,7 +64,7 @@ def minnaert(N, L, V, p):
     k = p["k"]
     p1 = safe_pow(d, 1.0 + k)
     p2 = safe_pow(jnp.maximum(1.0 - dot(N, V), 0.0), 1.0 - k)
-    return p["ambient"] + (p["color"] * p1[..., None]) * p2[..., None]
+    return p["ambient"] + mul(mul(p["color"], p1[..., None]), p2[..., None])
 
 
 REFLECTION = {"lambert": lambert, "phong": phong, "blinn": blinn, "toon": toon, "minnaert": minnaert}
@@ -101,9 +78,6 @@ def light_vector(kind: str, position, light_matrix, p):
     """
     m = light_matrix
     if kind == "directional":
-        d = p["light_direction"]
-        v = m[:3, 0] * d[0] + m[:3, 1] * d[1] + m[:3, 2] * d[2]
-        return jnp.broadcast_to(normalize(v), position.shape)
-    q = p["light_position"]
-    qe = m[:3, 0] * q[0] + m[:3, 1] * q[1] + m[:3, 2] * q[2] + m[:3, 3]
-    return normalize(position - qe)
+        return jnp.broadcast_to(normalize(mat_vec(m[:3, :3], p["light_direction"])), position.shape)
+    q = mat_vec(m, jnp.concatenate([p["light_position"], jnp.ones((1,), jnp.float32)]))[:3]
+    return normalize(position - q)

@@ -1,0 +1,284 @@
+"""Fitting: recover material and light parameters from an image, with optimistix.
+
+Geometry and camera are fixed in a fit, so the scene is rasterized once (`render.fixed_of`),
+outside the solve; each solver step only re-shades. The whole solve is one compiled function,
+cached by shape, so a second fit of the same shapes does not compile again.
+
+Bounds are kept by reparametrization: colours, ambient, k and toon levels through a sigmoid
+(in (0, 1)), shininess through exp (> 0), a light direction as a unit vector (``u / |u|``, with
+a residual ``|u|^2 - 1`` that pins the free scale), a light position free.
+
+Standard errors come from the Gauss-Newton covariance at the solution,
+``s^2 (J^T J)^+`` with ``J`` the Jacobian of the residuals in the natural parameters and
+``s^2 = RSS / (n - p)`` (J. Nocedal and S. Wright, *Numerical Optimization*, 10.3).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+from .errors import InputError
+from .image import read_png
+from .render import PARAM_NAMES, Fixed, fixed_of, params_of, shade
+from .scene import Scene
+
+FITTABLE = ("color", "ambient", "shininess", "k", "toon_levels", "light_direction", "light_position")
+BOUNDS = {
+    "color": "unit", "ambient": "unit", "k": "unit", "toon_levels": "unit",
+    "shininess": "positive", "light_direction": "direction", "light_position": "free",
+}
+USES = {
+    "lambert": {"color", "ambient"},
+    "phong": {"color", "ambient", "shininess"},
+    "blinn": {"color", "ambient", "shininess"},
+    "toon": {"color", "ambient", "toon_levels"},
+    "minnaert": {"color", "ambient", "k"},
+}
+SOLVERS = ("lm", "gauss-newton", "dogleg", "bfgs")
+_EPS = 1e-4
+
+
+def used_parameters(scene: Scene) -> set[str]:
+    """The fittable parameters the scene's model and light use."""
+    light = "light_direction" if scene.light.kind == "directional" else "light_position"
+    return USES[scene.material.model] | {light}
+
+
+def _to_u(name, x):
+    kind = BOUNDS[name]
+    if kind == "unit":
+        x = jnp.clip(x, _EPS, 1 - _EPS)
+        return jnp.log(x) - jnp.log1p(-x)
+    if kind == "positive":
+        return jnp.log(jnp.maximum(x, _EPS))
+    if kind == "direction":
+        return x / jnp.linalg.norm(x)
+    return x
+
+
+def _from_u(name, u):
+    kind = BOUNDS[name]
+    if kind == "unit":
+        return jax.nn.sigmoid(u)
+    if kind == "positive":
+        return jnp.exp(u)
+    if kind == "direction":
+        n2 = jnp.sum(u * u)
+        ok = n2 > 0
+        return jnp.where(ok, u * jax.lax.rsqrt(jnp.where(ok, n2, 1.0)), u)
+    return u
+
+
+def _solver(name: str, rtol: float, atol: float):
+    if name == "lm":
+        return optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+    if name == "gauss-newton":
+        return optx.GaussNewton(rtol=rtol, atol=atol)
+    if name == "dogleg":
+        return optx.Dogleg(rtol=rtol, atol=atol)
+    return optx.BFGS(rtol=rtol, atol=atol)
+
+
+def _residual_fn(cfg, names, fixed: Fixed, base, target, mask):
+    model, interp, light = cfg
+
+    def residual(u, _=None):
+        p = {**base, **{n: _from_u(n, u[n]) for n in names}}
+        img = shade(model, interp, light, fixed, p)
+        r = ((img - target) * mask[..., None]).reshape(-1)
+        pins = [(jnp.sum(u[n] * u[n]) - 1.0)[None] for n in names if BOUNDS[n] == "direction"]
+        return jnp.concatenate([r, *pins]) if pins else r
+
+    return residual
+
+
+@functools.partial(eqx.filter_jit)
+def _solve(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask, u0):
+    residual = _residual_fn(cfg, names, fixed, base, target, mask)
+    s = _solver(solver, rtol, atol)
+    if solver == "bfgs":
+        sol = optx.minimise(lambda u, a: 0.5 * jnp.sum(residual(u) ** 2), s, u0, max_steps=max_steps, throw=False)
+    else:
+        sol = optx.least_squares(residual, s, u0, max_steps=max_steps, throw=False)
+    natural = {n: _from_u(n, sol.value[n]) for n in names}
+    r = residual(sol.value)
+    return natural, sol.result, sol.stats["num_steps"], r
+
+
+@functools.partial(eqx.filter_jit)
+def _jacobian(cfg, names, fixed, base, target, mask, natural):
+    model, interp, light = cfg
+
+    def residual(theta):
+        img = shade(model, interp, light, fixed, {**base, **theta})
+        return ((img - target) * mask[..., None]).reshape(-1)
+
+    jac = jax.jacfwd(residual)(natural)
+    return jnp.concatenate([jac[n].reshape(jac[n].shape[0], -1) for n in names], axis=1)
+
+
+@dataclasses.dataclass
+class FitResult:
+    """The outcome of `fit`.
+
+    params: the fitted values (natural units; colours and directions as (3,) arrays).
+    initial: the values the fit started from. stderr: per-parameter standard errors (same
+    shapes). loss: mean squared error per masked channel, in [0, 1] units. steps: solver steps
+    (of the best start). success and message: optimistix's verdict. seconds: wall time.
+    image: the fitted render, (H, W, 3) float32, top row first.
+    """
+
+    params: dict
+    initial: dict
+    stderr: dict
+    loss: float
+    steps: int
+    success: bool
+    message: str
+    seconds: float
+    image: np.ndarray
+    starts: int = 1
+
+    def to_json(self) -> dict:
+        conv = lambda v: np.asarray(v).tolist()  # noqa: E731
+        return {
+            "params": {k: conv(v) for k, v in self.params.items()},
+            "initial": {k: conv(v) for k, v in self.initial.items()},
+            "stderr": {k: conv(v) for k, v in self.stderr.items()},
+            "loss": float(self.loss), "steps": int(self.steps), "success": bool(self.success),
+            "message": self.message, "seconds": float(self.seconds), "starts": int(self.starts),
+        }
+
+
+def _target_and_mask(scene: Scene, target, mask):
+    if isinstance(target, str):
+        target = read_png(target)
+    t = np.asarray(target)
+    w, h = scene.size
+    if t.ndim == 2:
+        t = np.repeat(t[..., None], 3, axis=-1)
+    if t.ndim != 3 or t.shape[-1] not in (3, 4):
+        raise InputError(f"target: expected an (H, W, 3) or (H, W, 4) image, got shape {t.shape}")
+    if t.shape[:2] != (h, w):
+        raise InputError(f"target: expected an image of {w}x{h} (the scene's size), got {t.shape[1]}x{t.shape[0]}")
+    if t.dtype == np.uint8:
+        tf = t.astype(np.float32) / 255.0
+    elif t.dtype == np.uint16:
+        tf = t.astype(np.float32) / 65535.0
+    elif np.issubdtype(t.dtype, np.floating):
+        tf = t.astype(np.float32)
+        if not np.all(np.isfinite(tf)):
+            raise InputError("target: expected finite pixel values, got NaN or infinity")
+    else:
+        raise InputError(f"target: expected uint8, uint16 or float pixels, got {t.dtype}")
+    m = np.ones((h, w), bool)
+    if tf.shape[-1] == 4:
+        m = tf[..., 3] > 0
+        tf = tf[..., :3]
+    if mask is not None:
+        mk = np.asarray(mask)
+        if mk.shape != (h, w):
+            raise InputError(f"mask: expected shape ({h}, {w}), got {mk.shape}")
+        m = m & mk.astype(bool)
+    if not m.any():
+        raise InputError("mask: expected at least one pixel to fit, got an empty mask")
+    return tf, m
+
+
+def _check_names(scene: Scene, fit_names) -> tuple[str, ...]:
+    names = tuple(dict.fromkeys(fit_names))
+    if not names:
+        raise InputError("fit: expected at least one parameter to fit, got none")
+    for n in names:
+        if n not in FITTABLE:
+            raise InputError(f"fit: expected parameters among {', '.join(FITTABLE)}, got {n!r}")
+    used = used_parameters(scene)
+    for n in names:
+        if n not in used:
+            raise InputError(f"fit: {n} is not used by the {scene.material.model} model with a {scene.light.kind} light; "
+                             f"expected one of {', '.join(sorted(used))}")
+    return names
+
+
+def _spread(name, x0, rng):
+    kind = BOUNDS[name]
+    shape = np.shape(x0)
+    if kind == "unit":
+        return rng.uniform(0.05, 0.95, shape).astype(np.float32)
+    if kind == "positive":
+        return np.float32(np.exp(rng.uniform(np.log(1.0), np.log(200.0))))
+    if kind == "direction":
+        v = rng.normal(size=3)
+        return (v / np.linalg.norm(v)).astype(np.float32)
+    return (np.asarray(x0) + rng.normal(scale=max(1.0, float(np.linalg.norm(x0))) * 0.5, size=shape)).astype(np.float32)
+
+
+def fit(scene: Scene, target, fit=("color", "shininess"), solver: str = "lm", mask=None, starts: int = 1,
+        max_steps: int = 256, rtol: float = 1e-7, atol: float = 1e-9, seed: int = 0, progress: bool = True) -> FitResult:
+    """Fit material and light parameters of ``scene`` to ``target``.
+
+    target: (H, W, 3) uint8 or float image in [0, 1] (or a PNG path); an RGBA one uses alpha > 0
+    as the mask. fit: names among `FITTABLE`; the rest stays as the scene gives it, and the
+    scene's values are the initial values. solver: ``lm`` (Levenberg-Marquardt, the default),
+    ``gauss-newton``, ``dogleg`` or ``bfgs``. mask: (H, W) bool, the pixels to fit.
+    starts > 1: a multi-start from spread initial values (the first start is the scene's
+    values), keeping the lowest loss.
+    """
+    t0 = time.perf_counter()
+    if solver not in SOLVERS:
+        raise InputError(f"solver: expected one of {', '.join(SOLVERS)}, got {solver!r}")
+    if not (isinstance(starts, int) and starts >= 1):
+        raise InputError(f"starts: expected an integer >= 1, got {starts!r}")
+    names = _check_names(scene, fit)
+    tf, m = _target_and_mask(scene, target, mask)
+    fixed = fixed_of(scene)
+    base = params_of(scene)
+    cfg = (scene.material.model, scene.material.interp, scene.light.kind)
+    tj, mj = jnp.asarray(tf), jnp.asarray(m, jnp.float32)
+    rng = np.random.default_rng(seed)
+    inits = [{n: np.asarray(base[n]) for n in names}]
+    inits += [{n: _spread(n, base[n], rng) for n in names} for _ in range(starts - 1)]
+    best = None
+    it = inits
+    if starts > 1 and progress:
+        from tqdm import tqdm
+
+        it = tqdm(inits, desc="fit starts", unit="start", leave=False)
+    for init in it:
+        u0 = {n: _to_u(n, jnp.asarray(v, jnp.float32)) for n, v in init.items()}
+        natural, result, steps, r = _solve(cfg, names, solver, max_steps, rtol, atol, fixed, base, tj, mj, u0)
+        rss = float(jnp.sum(r[: tf.size] ** 2))
+        if best is None or rss < best[0]:
+            best = (rss, init, natural, result, int(steps))
+    rss, init, natural, result, steps = best
+    n_obs = int(m.sum()) * 3
+    jac = np.asarray(_jacobian(cfg, names, fixed, base, tj, mj, natural), np.float64)
+    p_eff = int(np.linalg.matrix_rank(jac.T @ jac)) if jac.size else 0
+    s2 = rss / max(n_obs - p_eff, 1)
+    cov = s2 * np.linalg.pinv(jac.T @ jac)
+    se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    stderr, k = {}, 0
+    for n in names:
+        size = int(np.size(natural[n]))
+        stderr[n] = se[k:k + size].reshape(np.shape(natural[n])).astype(np.float32)
+        k += size
+    success = bool(result == optx.RESULTS.successful)
+    params = {n: np.asarray(v) for n, v in natural.items()}
+    image = np.asarray(shade(*cfg, fixed, {**base, **{n: jnp.asarray(v) for n, v in params.items()}}))
+    return FitResult(
+        params=params, initial={n: np.asarray(v) for n, v in init.items()}, stderr=stderr,
+        loss=rss / n_obs, steps=steps, success=success,
+        message="" if success else str(optx.RESULTS[result]), seconds=time.perf_counter() - t0, image=image,
+        starts=starts,
+    )
+
+
+__all__ = ["FITTABLE", "FitResult", "PARAM_NAMES", "SOLVERS", "fit", "used_parameters"]

@@ -1,0 +1,154 @@
+"""float32 arithmetic as the GL driver (Mesa llvmpipe) rounds it: GLSL's built-ins, bit for bit.
+
+The forward pass must give the driver's pixels, and near a rounding tie (ambient 0.1 is
+exactly 25.5/255) the last bit of a colour decides the byte. This module is the one place that
+fixes how each operation rounds; every stage uses it. Established against llvmpipe (Mesa 22.3,
+LLVM 15, x86-64 with FMA) by drawing points into a float32 target and reading the values back:
+
+* products are rounded on their own, never fused with a following add (NIR emits no ffma
+  for the shaders' own ``a * b + c``), except inside llvmpipe's pow polynomials, which use FMA;
+* ``dot(a, b) = (z z' + y y') + x x'``; ``normalize(v) = v * (1 / sqrt(dot(v, v)))`` with a
+  correctly rounded sqrt and a true division; ``reflect(I, N) = I - (2 dot(N, I)) N``;
+  ``mat * vec = ((m0 v0 + m1 v1) + m2 v2) + m3 v3``;
+* ``pow(x, y) = exp2(log2(x) * y)`` with Mesa's polynomial ``log2`` (degree 4) and ``exp2``
+  (degree 5) approximations (gallivm ``lp_bld_arit.c``).
+
+XLA's CPU backend always contracts ``a * b + c`` into an FMA, so a plain float32 ``a * b`` is
+not enough: `mul` forms the exact product in float64 and rounds it to float32 with
+`lax.reduce_precision` (integer operations LLVM cannot fuse through); `fma` emulates a true FMA
+in float64 (with a TwoSum correction against double rounding); division and sqrt are done in
+float64 and rounded once (correctly rounded, and XLA cannot turn ``1/sqrt`` into an
+approximate rsqrt). x64 is enabled locally; inputs and results are float32. Everything is
+differentiable; `normalize` of a zero vector and `safe_pow` at a base <= 0 return 0 with
+finite gradients (the double-``where`` pattern).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+f32, f64 = jnp.float32, jnp.float64
+
+# Mesa src/gallium/auxiliary/gallivm/lp_bld_arit.c, EXP_POLY_DEGREE 5 and LOG_POLY_DEGREE 4
+EXP2_POLY = (1.000000000000000000000, 0.693153073200168932794, 0.240153617044375388211,
+             0.0558263180532956664775, 0.00898934009049466391101, 0.00187757667519147912699)
+LOG2_POLY = (2.88539009343309178325, 0.961791550404184197881, 0.577440339438736392009,
+             0.403343858251329912514, 0.406718052498846252698)
+
+
+def mul(a, b):
+    """float32 a*b, rounded once, never fused into a following add."""
+    a, b = jnp.asarray(a, f32), jnp.asarray(b, f32)
+    with jax.enable_x64(True):
+        p = a.astype(f64) * b.astype(f64)
+        return lax.reduce_precision(p, exponent_bits=8, mantissa_bits=23).astype(f32)
+
+
+def fma(a, b, c):
+    """float32 fma(a, b, c), correctly rounded (llvm.fmuladd on an FMA CPU)."""
+    a, b, c = jnp.asarray(a, f32), jnp.asarray(b, f32), jnp.asarray(c, f32)
+    with jax.enable_x64(True):
+        p = a.astype(f64) * b.astype(f64)          # exact
+        c64 = c.astype(f64)
+        s = p + c64
+        bp = s - c64
+        err = (p - bp) + (c64 - (s - bp))          # exact (p + c) - s
+        bits = lax.bitcast_convert_type(lax.stop_gradient(s), jnp.uint64)
+        mid = (bits & jnp.uint64((1 << 29) - 1)) == jnp.uint64(1 << 28)  # s on a float32 midpoint
+        nudge = jnp.nextafter(lax.stop_gradient(s), jnp.where(err > 0, jnp.inf, -jnp.inf)) - lax.stop_gradient(s)
+        s = s + lax.stop_gradient(jnp.where(mid & (err != 0), nudge, 0.0))
+        return s.astype(f32)
+
+
+def div(a, b):
+    with jax.enable_x64(True):
+        return (jnp.asarray(a, f32).astype(f64) / jnp.asarray(b, f32).astype(f64)).astype(f32)
+
+
+def sqrt(a):
+    with jax.enable_x64(True):
+        return jnp.sqrt(jnp.asarray(a, f32).astype(f64)).astype(f32)
+
+
+def dot(a, b):
+    """(..., n) x (..., n) -> (...): NIR's lowered fdot, ((z*z' + y*y') + x*x'), products unfused."""
+    p = mul(a, b)
+    s = p[..., -1]
+    for i in range(p.shape[-1] - 2, -1, -1):
+        s = s + p[..., i]
+    return s
+
+
+def normalize(v):
+    """GLSL normalize as llvmpipe computes it, v * (1 / sqrt(dot(v, v))); zero for a zero vector."""
+    d = dot(v, v)[..., None]
+    ok = d > 0
+    r = div(1.0, sqrt(jnp.where(ok, d, 1.0)))
+    return jnp.where(ok, mul(v, r), 0.0)
+
+
+def _straight(value, x, slope):
+    """`value` forward (bit exact), d/dx = slope (x - stop_gradient(x) is exactly 0 forward)."""
+    return value + (x - lax.stop_gradient(x)) * slope
+
+
+def _polynomial(x, coeffs):
+    """lp_build_polynomial: even and odd Horner chains in x^2 with fmuladd, then odd * x + even."""
+    x2 = mul(x, x)
+    even = odd = None
+    for i in range(len(coeffs) - 1, -1, -1):
+        c = jnp.asarray(coeffs[i], f32)
+        if i % 2 == 0:
+            even = jnp.broadcast_to(c, x.shape) if even is None else fma(x2, even, c)
+        else:
+            odd = jnp.broadcast_to(c, x.shape) if odd is None else fma(x2, odd, c)
+    return fma(odd, x, even)
+
+
+def log2_approx(x):
+    """lp_build_log2_approx for normal x > 0: exponent + y P(y^2), y = (m - 1)/(m + 1), m in [1, 2)."""
+    bits = lax.bitcast_convert_type(lax.stop_gradient(x), jnp.uint32)
+    e = ((bits >> 23) & 255).astype(jnp.int32)
+    logexp = (e - 127).astype(f32)
+    mant = lax.bitcast_convert_type((bits & 0x007FFFFF) | 0x3F800000, f32)
+    k = lax.bitcast_convert_type((jnp.clip(254 - e, 1, 254) << 23).astype(jnp.uint32), f32)  # d mant / dx
+    mant = _straight(mant, x, k)
+    y = div(mant - 1.0, mant + 1.0)
+    return fma(y, _polynomial(mul(y, y), LOG2_POLY), logexp)
+
+
+def exp2_approx(t):
+    """lp_build_exp2: clamp to [-126.99999, 128], 2^floor(t) (from bits) * P(fract(t))."""
+    t = jnp.maximum(jnp.asarray(-126.99999, f32), jnp.minimum(jnp.asarray(128.0, f32), t))
+    ip = jnp.floor(t)
+    fp = t - lax.stop_gradient(ip)
+    ii = lax.stop_gradient(ip).astype(jnp.int32)
+    expi = lax.bitcast_convert_type(((ii + 127) << 23).astype(jnp.uint32), f32)
+    return mul(expi, _polynomial(fp, EXP2_POLY))
+
+
+def safe_pow(x, y):
+    """GLSL pow(x, y) as llvmpipe computes it (lp_build_pow: exp2(log2(x) * y)), 0 for x <= 0."""
+    x, y = jnp.asarray(x, f32), jnp.asarray(y, f32)
+    ok = x > 0
+    xs = jnp.where(ok, x, 1.0)
+    return jnp.where(ok, exp2_approx(mul(log2_approx(xs), y)), 0.0)
+
+
+
+
+def reflect(i, n):
+    """GLSL reflect(I, N) = I - (2 dot(N, I)) N, unfused."""
+    return i - mul((2.0 * dot(n, i))[..., None], n)
+
+
+def mat_vec(m, v):
+    """(rows, cols) matrix times (..., cols) vectors: ((m[:,0] v0 + m[:,1] v1) + m[:,2] v2) + ..., unfused."""
+    s = mul(m[:, 0], v[..., 0:1])
+    for j in range(1, m.shape[1]):
+        s = s + mul(m[:, j], v[..., j:j + 1])
+    return s
+
+
