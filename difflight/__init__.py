@@ -12,7 +12,7 @@ from .interpolate import INTERPS, interpolate_attribute
 from .mesh import Mesh, builtin, load_mesh, make_mesh
 from .raster import Fragments, rasterize
 from .reflect import MODELS, REFLECTION, blinn, lambert, minnaert, phong, toon
-from .render import PARAM_NAMES, coverage, params_of, rasterize_scene, render, render_rgba, renderer, shade
+from .pipeline import PARAM_NAMES, coverage, params_of, rasterize_scene, render, render_rgba, renderer, shade
 from .scene import Camera, Light, Material, Scene, load_scene, preset
 
 __all__ = [

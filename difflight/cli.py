@@ -8,9 +8,12 @@ output file is written.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import warnings
+
+import numpy as np
 
 from .errors import InputError
 
@@ -85,12 +88,14 @@ def _load(args):
 
     scene = load_scene(args.scene)
     kw = _overrides(args)
+    for name, value in kw.items():  # a bad option's message names the option, not the scene file
+        dataclasses.replace(scene, source=f"--{name}").with_overrides(**{name: value})
     return scene.with_overrides(**kw) if kw else scene
 
 
 def cmd_render(args) -> int:
     from . import image
-    from .render import render, render_rgba  # not `from . import render`: the package's `render` is the function
+    from .pipeline import render, render_rgba  # not `from . import render`: the package's `render` is the function
 
     scene = _load(args)
     out = args.output
@@ -106,7 +111,10 @@ def cmd_render(args) -> int:
 def cmd_demo(args) -> int:
     from .demo import contact_sheet
 
-    os.makedirs(args.output, exist_ok=True)
+    try:
+        os.makedirs(args.output, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"output folder {args.output}: expected a folder or a path where one can be made, got {exc.strerror or exc}") from None
     print(contact_sheet(args.output))
     return 0
 
@@ -147,6 +155,48 @@ def cmd_parity(args) -> int:
     return 1 if summary["failed"] or not summary["mask_zero_ok"] else 0
 
 
+def _fmt(v) -> str:
+    a = np.asarray(v, np.float64)
+    return f"{float(a):.5g}" if a.ndim == 0 else "(" + ", ".join(f"{x:.4f}" for x in a.ravel()) + ")"
+
+
+def cmd_fit(args) -> int:
+    import json
+
+    from . import fit as fit_mod
+    from . import image
+
+    scene = _load(args)
+    target = image.read_png(args.target)
+    names = [n.strip() for n in args.fit.split(",") if n.strip()]
+    out = args.output
+    out_dir = os.path.dirname(os.path.abspath(out))
+    if not os.path.isdir(out_dir):
+        raise InputError(f"-o {out}: expected a path in an existing folder, got no folder {out_dir}")
+    if args.json and not os.path.isdir(os.path.dirname(os.path.abspath(args.json))):
+        raise InputError(f"--json {args.json}: expected a path in an existing folder")
+    res = fit_mod.fit(scene, target, fit=names, solver=args.solver, starts=args.starts, max_steps=args.max_steps)
+    print(f"{'parameter':16s} {'initial':>28s} {'fitted':>28s} {'std. error':>28s}")
+    for n in names:
+        print(f"{n:16s} {_fmt(res.initial[n]):>28s} {_fmt(res.params[n]):>28s} {_fmt(res.stderr[n]):>28s}")
+    status = "converged" if res.success else f"did not converge: {res.message}"
+    print(f"loss (MSE) {res.loss:.4g}, {res.steps} steps, {res.seconds:.2f} s, {status}")
+    fitted = image.to_unorm8(res.image)
+    tgt8 = target[..., :3]
+    residual = np.clip(np.abs(fitted.astype(np.int16) - tgt8.astype(np.int16)) * 8, 0, 255).astype(np.uint8)
+    base, _ = os.path.splitext(out)
+    paths = [image.write_png(out, fitted), image.write_png(base + "-residual.png", residual)]
+    if args.json:
+        tmp = args.json + ".tmp"
+        with open(tmp, "w") as fh:
+            json.dump(res.to_json(), fh, indent=2)
+        os.replace(tmp, args.json)
+        paths.append(args.json)
+    for path in paths:
+        print(path)
+    return 0 if res.success else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="difflight", description="Differentiable, GL-exact lighting models in JAX.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -165,6 +215,16 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--quick", action="store_true", help="with --matrix: one camera per mesh")
     q.add_argument("--out", help="with SCENE: write difflight.png, reference.png, difference.png here")
     q.set_defaults(func=cmd_parity)
+    f = sub.add_parser("fit", help="fit material and light parameters to a target image")
+    f.add_argument("target", help="target PNG (RGBA: alpha is the mask)")
+    _scene_args(f)
+    f.add_argument("--fit", default="color,shininess", help="comma-separated parameters (default color,shininess)")
+    f.add_argument("--solver", default="lm", help="lm | gauss-newton | dogleg | bfgs")
+    f.add_argument("--starts", type=int, default=1, help="multi-start from N spread initial values")
+    f.add_argument("--max-steps", type=int, default=256)
+    f.add_argument("--json", help="write the result as JSON here")
+    f.add_argument("-o", "--output", default="fitted.png", help="fitted image (and NAME-residual.png)")
+    f.set_defaults(func=cmd_fit)
     return p
 
 

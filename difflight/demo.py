@@ -13,7 +13,7 @@ import numpy as np
 
 from .image import to_unorm8, write_png
 from .reflect import MODELS
-from .render import render
+from .pipeline import render
 from .scene import preset
 
 CELL = 192

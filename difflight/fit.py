@@ -22,12 +22,13 @@ import time
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import lineax as lx
 import numpy as np
 import optimistix as optx
 
 from .errors import InputError
 from .image import read_png
-from .render import PARAM_NAMES, Fixed, fixed_of, params_of, shade
+from .pipeline import PARAM_NAMES, Fixed, fixed_of, params_of, shade
 from .scene import Scene
 
 FITTABLE = ("color", "ambient", "shininess", "k", "toon_levels", "light_direction", "light_position")
@@ -78,12 +79,15 @@ def _from_u(name, u):
 
 
 def _solver(name: str, rtol: float, atol: float):
+    # Gauss-Newton and Dogleg solve the (rectangular, possibly rank-deficient) normal step by
+    # least squares; LM's damping makes its own QR solve well posed.
+    lsq = lx.AutoLinearSolver(well_posed=False)
     if name == "lm":
         return optx.LevenbergMarquardt(rtol=rtol, atol=atol)
     if name == "gauss-newton":
-        return optx.GaussNewton(rtol=rtol, atol=atol)
+        return optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=lsq)
     if name == "dogleg":
-        return optx.Dogleg(rtol=rtol, atol=atol)
+        return optx.Dogleg(rtol=rtol, atol=atol, linear_solver=lsq)
     return optx.BFGS(rtol=rtol, atol=atol)
 
 
@@ -105,7 +109,8 @@ def _solve(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask,
     residual = _residual_fn(cfg, names, fixed, base, target, mask)
     s = _solver(solver, rtol, atol)
     if solver == "bfgs":
-        sol = optx.minimise(lambda u, a: 0.5 * jnp.sum(residual(u) ** 2), s, u0, max_steps=max_steps, throw=False)
+        # the mean keeps BFGS's first (identity-Hessian) step small
+        sol = optx.minimise(lambda u, a: 0.5 * jnp.mean(residual(u) ** 2), s, u0, max_steps=max_steps, throw=False)
     else:
         sol = optx.least_squares(residual, s, u0, max_steps=max_steps, throw=False)
     natural = {n: _from_u(n, sol.value[n]) for n in names}

@@ -38,38 +38,90 @@ LOG2_POLY = (2.88539009343309178325, 0.961791550404184197881, 0.5774403394387363
              0.403343858251329912514, 0.406718052498846252698)
 
 
-def mul(a, b):
-    """float32 a*b, rounded once, never fused into a following add."""
-    a, b = jnp.asarray(a, f32), jnp.asarray(b, f32)
+# The four primitives below compute their value in float64 (under a local x64 switch) and
+# round it once to float32. Their derivatives are plain float32 expressions (custom JVPs), so
+# that no float64 value reaches a linearized or transposed computation that JAX evaluates
+# later, outside the x64 switch (optimistix's Jacobian operators, reverse mode).
+
+
+@jax.custom_jvp
+def _mul(a, b):
     with jax.enable_x64(True):
         p = a.astype(f64) * b.astype(f64)
         return lax.reduce_precision(p, exponent_bits=8, mantissa_bits=23).astype(f32)
 
 
-def fma(a, b, c):
-    """float32 fma(a, b, c), correctly rounded (llvm.fmuladd on an FMA CPU)."""
-    a, b, c = jnp.asarray(a, f32), jnp.asarray(b, f32), jnp.asarray(c, f32)
+@_mul.defjvp
+def _mul_jvp(primals, tangents):
+    (a, b), (da, db) = primals, tangents
+    return _mul(a, b), da * b + a * db
+
+
+def mul(a, b):
+    """float32 ``a * b``, rounded once, never fused into a following add."""
+    return _mul(jnp.asarray(a, f32), jnp.asarray(b, f32))
+
+
+@jax.custom_jvp
+def _fma(a, b, c):
     with jax.enable_x64(True):
-        p = a.astype(f64) * b.astype(f64)          # exact
+        p = a.astype(f64) * b.astype(f64)  # exact
         c64 = c.astype(f64)
         s = p + c64
         bp = s - c64
-        err = (p - bp) + (c64 - (s - bp))          # exact (p + c) - s
-        bits = lax.bitcast_convert_type(lax.stop_gradient(s), jnp.uint64)
+        err = (p - bp) + (c64 - (s - bp))  # exact (p + c) - s
+        bits = lax.bitcast_convert_type(s, jnp.uint64)
         mid = (bits & jnp.uint64((1 << 29) - 1)) == jnp.uint64(1 << 28)  # s on a float32 midpoint
-        nudge = jnp.nextafter(lax.stop_gradient(s), jnp.where(err > 0, jnp.inf, -jnp.inf)) - lax.stop_gradient(s)
-        s = s + lax.stop_gradient(jnp.where(mid & (err != 0), nudge, 0.0))
+        nudge = jnp.nextafter(s, jnp.where(err > 0, jnp.inf, -jnp.inf)) - s
+        s = s + jnp.where(mid & (err != 0), nudge, 0.0)
         return s.astype(f32)
 
 
-def div(a, b):
+@_fma.defjvp
+def _fma_jvp(primals, tangents):
+    (a, b, c), (da, db, dc) = primals, tangents
+    return _fma(a, b, c), da * b + a * db + dc
+
+
+def fma(a, b, c):
+    """float32 ``fma(a, b, c)``, correctly rounded (``llvm.fmuladd`` on an FMA CPU)."""
+    return _fma(jnp.asarray(a, f32), jnp.asarray(b, f32), jnp.asarray(c, f32))
+
+
+@jax.custom_jvp
+def _div(a, b):
     with jax.enable_x64(True):
-        return (jnp.asarray(a, f32).astype(f64) / jnp.asarray(b, f32).astype(f64)).astype(f32)
+        return (a.astype(f64) / b.astype(f64)).astype(f32)
+
+
+@_div.defjvp
+def _div_jvp(primals, tangents):
+    (a, b), (da, db) = primals, tangents
+    q = _div(a, b)
+    return q, (da - q * db) / b
+
+
+def div(a, b):
+    """float32 ``a / b``, correctly rounded."""
+    return _div(jnp.asarray(a, f32), jnp.asarray(b, f32))
+
+
+@jax.custom_jvp
+def _sqrt(a):
+    with jax.enable_x64(True):
+        return jnp.sqrt(a.astype(f64)).astype(f32)
+
+
+@_sqrt.defjvp
+def _sqrt_jvp(primals, tangents):
+    (a,), (da,) = primals, tangents
+    r = _sqrt(a)
+    return r, da / (2.0 * jnp.where(r > 0, r, 1.0))
 
 
 def sqrt(a):
-    with jax.enable_x64(True):
-        return jnp.sqrt(jnp.asarray(a, f32).astype(f64)).astype(f32)
+    """float32 ``sqrt(a)``, correctly rounded (1/sqrt is never turned into an approximate rsqrt)."""
+    return _sqrt(jnp.asarray(a, f32))
 
 
 def dot(a, b):

@@ -41,7 +41,7 @@ def uniforms(scene: Scene, params: dict | None = None) -> dict[str, np.ndarray]:
 
     ``params`` (as `difflight.params_of` returns) overrides the scene's material and light.
     """
-    from .render import params_of
+    from .pipeline import params_of
 
     p = {k: np.asarray(v, np.float32) for k, v in params_of(scene).items()}
     if params:

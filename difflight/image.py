@@ -43,13 +43,18 @@ def write_png(path: str | os.PathLike, image) -> str:
     d = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(d):
         raise InputError(f"output {path}: expected a path in an existing folder, got no folder {d}")
-    fd, tmp = tempfile.mkstemp(suffix=".png", dir=d)
-    os.close(fd)
+    if os.path.isdir(path):
+        raise InputError(f"output {path}: expected a file name, got a folder")
+    tmp = None
     try:
+        fd, tmp = tempfile.mkstemp(suffix=".png", dir=d)
+        os.close(fd)
         iio.imwrite(tmp, arr, extension=".png")
         os.replace(tmp, path)
+    except OSError as exc:
+        raise InputError(f"output {path}: expected a writable file, got {exc.strerror or exc}") from None
     finally:
-        if os.path.exists(tmp):
+        if tmp is not None and os.path.exists(tmp):
             os.unlink(tmp)
     return path
 

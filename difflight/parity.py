@@ -26,7 +26,7 @@ import numpy as np
 from .image import to_unorm8, write_png
 from .mesh import builtin
 from .reflect import MODELS
-from .render import render_rgba
+from .pipeline import render_rgba
 from .scene import Camera, Light, Material, Scene
 
 MASK_FRAC_MAX = 1e-4

@@ -345,32 +345,36 @@ def _depth_key(z):
     return jnp.round(mul(jnp.clip(z, 0.0, 1.0), jnp.full(z.shape, DEPTH_MAX, jnp.float32))).astype(jnp.int64)
 
 
-@functools.partial(jax.jit, static_argnames=("sx", "sy", "width", "height"), donate_argnames=("buf",))
-def _cover(buf, prims: Prims, order, idx, *, sx: int, sy: int, width: int, height: int):
-    """Depth-test the triangles ``idx`` (nchunks, n) over (sy, sx) windows into ``buf``."""
-    ii = jnp.arange(sx, dtype=jnp.int32)
-    jj = jnp.arange(sy, dtype=jnp.int32)
+@functools.partial(jax.jit, static_argnames=("area", "width", "height"), donate_argnames=("buf",))
+def _cover(buf, prims: Prims, order, idx, *, area: int, width: int, height: int):
+    """Depth-test the triangles ``idx`` (nchunks, n) into ``buf``.
+
+    Every triangle of the group has a sample box of at most ``area`` samples; sample k of a
+    box of width w is (i0 + k mod w, j0 + k div w).
+    """
+    k = jnp.arange(area, dtype=jnp.int32)[None, :]
 
     def step(buf, ids):
         ok = ids >= 0
         ids = jnp.where(ok, ids, 0)
         X, Y, bb = prims.X[ids], prims.Y[ids], prims.bbox[ids]
         ok = ok & prims.valid[ids]
-        pi = bb[:, 0, None, None] + ii[None, None, :]  # (n, 1, sx)
-        pj = bb[:, 2, None, None] + jj[None, :, None]  # (n, sy, 1)
-        inside_box = ok[:, None, None] & (pi <= bb[:, 1, None, None]) & (pj <= bb[:, 3, None, None])
+        bw = bb[:, 1:2] - bb[:, 0:1] + 1
+        bh = bb[:, 3:4] - bb[:, 2:3] + 1
+        pi = bb[:, 0:1] + k % bw  # (n, area)
+        pj = bb[:, 2:3] + k // bw
+        inside = ok[:, None] & (k < bw * bh)
         px = pi.astype(jnp.int64) * ONE + HALF
         py = pj.astype(jnp.int64) * ONE + HALF
-        Xb, Yb = X[:, None, None, :], Y[:, None, None, :]
+        Xb, Yb = X[:, None, :], Y[:, None, :]
         e0, e1, e2 = _edges(Xb, Yb, px, py)
         b0, b1, b2 = _tie_bias(Xb, Yb)
-        inside = inside_box & (e0 + b0 >= 0) & (e1 + b1 >= 0) & (e2 + b2 >= 0)
+        inside = inside & (e0 + b0 >= 0) & (e1 + b1 >= 0) & (e2 + b2 >= 0)
         a0, dzdx, dzdy = plane_coefficients(prims.xs[ids], prims.ys[ids], prims.zs[ids])
-        z = plane_eval((a0[:, None, None], dzdx[:, None, None], dzdy[:, None, None]),
-                       jnp.broadcast_to(pi, inside.shape), jnp.broadcast_to(pj, inside.shape))
+        z = plane_eval((a0[:, None], dzdx[:, None], dzdy[:, None]), pi, pj)
         d = _depth_key(z)
         inside = inside & (d < DEPTH_MAX)  # LESS against the cleared depth 1.0
-        key = (d << 32) | order[ids][:, None, None].astype(jnp.int64)
+        key = (d << 32) | order[ids][:, None].astype(jnp.int64)
         pix = jnp.where(inside, pj * width + pi, width * height)
         return buf.at[pix.reshape(-1)].min(key.reshape(-1), mode="drop"), None
 
@@ -457,6 +461,36 @@ def _pad(ids: np.ndarray, n: int) -> np.ndarray:
     return out
 
 
+@functools.partial(jax.jit, static_argnames=("width", "height"))
+def _prepare(clip, faces, direct, cl_ids, cl_mask, *, width, height):
+    """Clip what needs clipping, set up every primitive, and give each its draw order."""
+    ntri = faces.shape[0]
+    recipe, cl_pos = clip_triangles(clip[faces[jnp.maximum(cl_ids, 0)]], cl_mask)
+    recipe = recipe._replace(valid=recipe.valid & (cl_ids >= 0)[:, None])
+    prims = _setup_all(clip, faces, direct, cl_pos, recipe, width=width, height=height)
+    # draw order: triangle t's fan triangle j has order 8 t + j
+    tri_of = jnp.concatenate([jnp.arange(ntri), jnp.repeat(jnp.maximum(cl_ids, 0), _FAN)])
+    sub_of = jnp.concatenate([jnp.zeros(ntri, jnp.int32), jnp.tile(jnp.arange(_FAN, dtype=jnp.int32), cl_ids.shape[0])])
+    order = tri_of.astype(jnp.int64) * SUB_TRIS + sub_of
+    return recipe, prims, order
+
+
+# Triangles are grouped by the area of their sample box, rounded up to a power of 4: few
+# kernels to compile, at most 4x the box's samples evaluated.
+_AREA_BASE = 4
+
+
+def _groups(bbox: np.ndarray, ids: np.ndarray):
+    """[(area, member ids)] for the valid primitives ``ids``."""
+    area = (bbox[ids, 1] - bbox[ids, 0] + 1).astype(np.int64) * (bbox[ids, 3] - bbox[ids, 2] + 1)
+    level = np.ceil(np.log(area) / np.log(_AREA_BASE) - 1e-9).astype(np.int64)
+    level = np.maximum(level, 0)
+    srt = np.argsort(level, kind="stable")
+    levels, starts = np.unique(level[srt], return_index=True)
+    ends = np.append(starts[1:], len(srt))
+    return [(int(_AREA_BASE ** lv), ids[srt[s:e]].astype(np.int32)) for lv, s, e in zip(levels, starts, ends)]
+
+
 def rasterize(clip, faces, width: int, height: int) -> Fragments:
     """Rasterize triangles given in clip space.
 
@@ -464,49 +498,27 @@ def rasterize(clip, faces, width: int, height: int) -> Fragments:
     Returns `Fragments` with rows in GL order (row 0 = bottom).
     """
     with jax.enable_x64(True):
-        clip = jnp.asarray(clip, jnp.float32)
+        clip_np = np.asarray(clip, np.float32)
         faces_np = np.asarray(faces, np.int32)
         ntri = len(faces_np)
-        code = _outcodes(np.asarray(clip))[faces_np]  # (T, 3)
+        code = _outcodes(clip_np)[faces_np]  # (T, 3)
         culled = (code[:, 0] & code[:, 1] & code[:, 2]) != 0  # all outside one plane
         tri_mask = code[:, 0] | code[:, 1] | code[:, 2]
         needs = ~culled & (tri_mask != 0)
-        direct = ~culled & ~needs
         cl_ids = np.flatnonzero(needs).astype(np.int32)
         clip_slot = np.full(ntri, -1, np.int32)
         clip_slot[cl_ids] = np.arange(len(cl_ids), dtype=np.int32)
         ncl = _pow2(len(cl_ids)) if len(cl_ids) else 0
-        faces_j = jnp.asarray(faces_np)
         padded = _pad(cl_ids, ncl)
-        cl_tri = clip[faces_j[jnp.maximum(jnp.asarray(padded), 0)]] if ncl else jnp.zeros((0, 3, 4), jnp.float32)
-        cl_mask = np.where(padded >= 0, tri_mask[np.maximum(padded, 0)], 0).astype(np.int32) if ncl else np.zeros(0, np.int32)
-        recipe, cl_pos = clip_triangles(cl_tri, jnp.asarray(cl_mask))
-        recipe = recipe._replace(valid=recipe.valid & jnp.asarray(padded >= 0)[:, None])
-        prims = _setup_all(clip, faces_j, jnp.asarray(direct), cl_pos, recipe, width=width, height=height)
-        # draw order: triangle t's fan triangle j has order 8 t + j
-        tri_of = np.concatenate([np.arange(ntri), np.repeat(np.maximum(padded, 0), _FAN)]).astype(np.int64)
-        sub_of = np.concatenate([np.zeros(ntri, np.int64), np.tile(np.arange(_FAN), ncl)])
-        order = jnp.asarray(tri_of * SUB_TRIS + sub_of)
-        bbox = np.asarray(prims.bbox)
-        valid = np.asarray(prims.valid)
-        buf = jnp.full((width * height,), _EMPTY, jnp.int64)
+        cl_mask = np.where(padded >= 0, tri_mask[np.maximum(padded, 0)], 0).astype(np.int32)
+        recipe, prims, order = _prepare(clip_np, faces_np, ~culled & ~needs, padded, cl_mask, width=width, height=height)
+        bbox, valid = jax.device_get((prims.bbox, prims.valid))
+        buf = jax.device_put(np.full(width * height, _EMPTY, np.int64))
         ids = np.flatnonzero(valid)
         if len(ids):
-            bw = bbox[ids, 1] - bbox[ids, 0] + 1
-            bh = bbox[ids, 3] - bbox[ids, 2] + 1
-            cls_w = np.left_shift(1, np.ceil(np.log2(bw)).astype(np.int64))
-            cls_h = np.left_shift(1, np.ceil(np.log2(bh)).astype(np.int64))
-            key = cls_w * (1 << 20) + cls_h
-            srt = np.argsort(key, kind="stable")
-            keys, starts = np.unique(key[srt], return_index=True)
-            ends = np.append(starts[1:], len(srt))
-            for k, s, e in zip(keys, starts, ends):
-                sx, sy = int(k >> 20), int(k & ((1 << 20) - 1))
-                members = ids[srt[s:e]].astype(np.int32)
-                per = max(1, _CHUNK // (sx * sy))
-                n = min(_pow2(len(members)), _pow2(per))
+            for area, members in _groups(bbox, ids):
+                n = min(_pow2(len(members)), _pow2(max(1, _CHUNK // area)))
                 nchunks = _pow2(-(-len(members) // n))
                 grid = _pad(members, n * nchunks).reshape(nchunks, n)
-                buf = _cover(buf, prims, order, jnp.asarray(grid), sx=sx, sy=sy, width=width, height=height)
-        return _resolve(buf, prims, recipe, jnp.asarray(clip_slot), jnp.asarray(np.maximum(padded, 0)),
-                        width=width, height=height, ntri=ntri)
+                buf = _cover(buf, prims, order, grid, area=area, width=width, height=height)
+        return _resolve(buf, prims, recipe, clip_slot, np.maximum(padded, 0), width=width, height=height, ntri=ntri)
