@@ -157,7 +157,7 @@ def cmd_parity(args) -> int:
 
 def _fmt(v) -> str:
     a = np.asarray(v, np.float64)
-    return f"{float(a):.5g}" if a.ndim == 0 else "(" + ", ".join(f"{x:.4f}" for x in a.ravel()) + ")"
+    return f"{float(a):.5g}" if a.ndim == 0 else "(" + ", ".join(f"{x:.4g}" for x in a.ravel()) + ")"
 
 
 def cmd_fit(args) -> int:

@@ -130,6 +130,40 @@ def _jacobian(cfg, names, fixed, base, target, mask, natural):
     return jnp.concatenate([jac[n].reshape(jac[n].shape[0], -1) for n in names], axis=1)
 
 
+def _standard_errors(names, natural, jac, rss, n_obs) -> dict:
+    """Gauss-Newton standard errors ``sqrt(diag(s^2 (J^T J)^-1))`` in natural units.
+
+    A light direction moves on the unit sphere (the shader normalizes it), so its columns are
+    reduced to the sphere's tangent plane first; the covariance is mapped back to the vector.
+    """
+    blocks, sizes = [], []
+    for n in names:
+        v = np.asarray(natural[n], np.float64).reshape(-1)
+        sizes.append(v.size)
+        if BOUNDS[n] == "direction":
+            d = v / np.linalg.norm(v)
+            basis = np.linalg.svd(np.eye(3) - np.outer(d, d))[0][:, :2]  # orthonormal tangent basis
+            blocks.append(basis)
+        else:
+            blocks.append(np.eye(v.size))
+    rows = sum(b.shape[0] for b in blocks)
+    cols = sum(b.shape[1] for b in blocks)
+    T = np.zeros((rows, cols))
+    r = c = 0
+    for b in blocks:
+        T[r:r + b.shape[0], c:c + b.shape[1]] = b
+        r, c = r + b.shape[0], c + b.shape[1]
+    jr = jac @ T
+    s2 = rss / max(n_obs - cols, 1)
+    cov = T @ (s2 * np.linalg.pinv(jr.T @ jr)) @ T.T
+    se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    out, k = {}, 0
+    for n, size in zip(names, sizes):
+        out[n] = se[k:k + size].reshape(np.shape(natural[n])).astype(np.float32)
+        k += size
+    return out
+
+
 @dataclasses.dataclass
 class FitResult:
     """The outcome of `fit`.
@@ -227,7 +261,7 @@ def _spread(name, x0, rng):
 
 
 def fit(scene: Scene, target, fit=("color", "shininess"), solver: str = "lm", mask=None, starts: int = 1,
-        max_steps: int = 256, rtol: float = 1e-7, atol: float = 1e-9, seed: int = 0, progress: bool = True) -> FitResult:
+        max_steps: int = 256, rtol: float = 1e-5, atol: float = 1e-7, seed: int = 0, progress: bool = True) -> FitResult:
     """Fit material and light parameters of ``scene`` to ``target``.
 
     target: (H, W, 3) uint8 or float image in [0, 1] (or a PNG path); an RGBA one uses alpha > 0
@@ -266,15 +300,7 @@ def fit(scene: Scene, target, fit=("color", "shininess"), solver: str = "lm", ma
     rss, init, natural, result, steps = best
     n_obs = int(m.sum()) * 3
     jac = np.asarray(_jacobian(cfg, names, fixed, base, tj, mj, natural), np.float64)
-    p_eff = int(np.linalg.matrix_rank(jac.T @ jac)) if jac.size else 0
-    s2 = rss / max(n_obs - p_eff, 1)
-    cov = s2 * np.linalg.pinv(jac.T @ jac)
-    se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    stderr, k = {}, 0
-    for n in names:
-        size = int(np.size(natural[n]))
-        stderr[n] = se[k:k + size].reshape(np.shape(natural[n])).astype(np.float32)
-        k += size
+    stderr = _standard_errors(names, natural, jac, rss, n_obs)
     success = bool(result == optx.RESULTS.successful)
     params = {n: np.asarray(v) for n, v in natural.items()}
     image = np.asarray(shade(*cfg, fixed, {**base, **{n: jnp.asarray(v) for n, v in params.items()}}))

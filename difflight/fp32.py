@@ -25,6 +25,8 @@ finite gradients (the double-``where`` pattern).
 
 from __future__ import annotations
 
+import contextlib
+
 import jax
 import jax.numpy as jnp
 from jax import lax
@@ -36,6 +38,24 @@ EXP2_POLY = (1.000000000000000000000, 0.693153073200168932794, 0.240153617044375
              0.0558263180532956664775, 0.00898934009049466391101, 0.00187757667519147912699)
 LOG2_POLY = (2.88539009343309178325, 0.961791550404184197881, 0.577440339438736392009,
              0.403343858251329912514, 0.406718052498846252698)
+
+
+_PLAIN = [False]
+
+
+@contextlib.contextmanager
+def plain_arithmetic():
+    """Within this block, trace the primitives as ordinary ``jnp`` operations in the inputs' dtype.
+
+    For checks only: under ``jax.enable_x64(True)`` with float64 inputs the whole shading then
+    runs in float64 (central finite differences of the mathematical model). Functions already
+    compiled keep their exact float32 arithmetic; call un-jitted functions inside the block.
+    """
+    _PLAIN[0] = True
+    try:
+        yield
+    finally:
+        _PLAIN[0] = False
 
 
 # The four primitives below compute their value in float64 (under a local x64 switch) and
@@ -59,6 +79,8 @@ def _mul_jvp(primals, tangents):
 
 def mul(a, b):
     """float32 ``a * b``, rounded once, never fused into a following add."""
+    if _PLAIN[0]:
+        return jnp.multiply(a, b)
     return _mul(jnp.asarray(a, f32), jnp.asarray(b, f32))
 
 
@@ -85,6 +107,8 @@ def _fma_jvp(primals, tangents):
 
 def fma(a, b, c):
     """float32 ``fma(a, b, c)``, correctly rounded (``llvm.fmuladd`` on an FMA CPU)."""
+    if _PLAIN[0]:
+        return jnp.multiply(a, b) + c
     return _fma(jnp.asarray(a, f32), jnp.asarray(b, f32), jnp.asarray(c, f32))
 
 
@@ -103,6 +127,8 @@ def _div_jvp(primals, tangents):
 
 def div(a, b):
     """float32 ``a / b``, correctly rounded."""
+    if _PLAIN[0]:
+        return jnp.divide(a, b)
     return _div(jnp.asarray(a, f32), jnp.asarray(b, f32))
 
 
@@ -121,6 +147,8 @@ def _sqrt_jvp(primals, tangents):
 
 def sqrt(a):
     """float32 ``sqrt(a)``, correctly rounded (1/sqrt is never turned into an approximate rsqrt)."""
+    if _PLAIN[0]:
+        return jnp.sqrt(a)
     return _sqrt(jnp.asarray(a, f32))
 
 
@@ -183,6 +211,9 @@ def exp2_approx(t):
 
 def safe_pow(x, y):
     """GLSL pow(x, y) as llvmpipe computes it (lp_build_pow: exp2(log2(x) * y)), 0 for x <= 0."""
+    if _PLAIN[0]:
+        ok = x > 0
+        return jnp.where(ok, jnp.exp2(y * jnp.log2(jnp.where(ok, x, 1.0))), 0.0)
     x, y = jnp.asarray(x, f32), jnp.asarray(y, f32)
     ok = x > 0
     xs = jnp.where(ok, x, 1.0)

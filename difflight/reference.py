@@ -60,8 +60,12 @@ def _vertex_data(scene: Scene):
     return np.concatenate([m.vertices, m.normals], 1).astype(np.float32), m.faces.astype(np.int32)
 
 
-def render_rgba(scene: Scene, params: dict | None = None) -> np.ndarray:
-    """Draw the scene on the GL driver: (H, W, 4) uint8, top row first; alpha 255 where covered."""
+def render_rgba(scene: Scene, params: dict | None = None, float32: bool = False) -> np.ndarray:
+    """Draw the scene on the GL driver: (H, W, 4) uint8, top row first; alpha 255 where covered.
+
+    ``float32=True`` draws into an RGBA32F target instead and returns the unquantized (but
+    unclamped) float32 ``gl_FragColor``, alpha 1 where covered.
+    """
     import moderngl
 
     ctx = context()
@@ -77,7 +81,7 @@ def render_rgba(scene: Scene, params: dict | None = None) -> np.ndarray:
     attrs = [a for a in ("aVertexPosition", "aVertexNormal") if a in prog]
     layout = " ".join("3f" if a in attrs else "12x" for a in ("aVertexPosition", "aVertexNormal"))
     vao = ctx.vertex_array(prog, [(vbo, layout, *attrs)], index_buffer=ibo, index_element_size=4)
-    color = ctx.renderbuffer((w, h), components=4)
+    color = ctx.renderbuffer((w, h), components=4, dtype="f4" if float32 else "f1")
     depth = ctx.depth_renderbuffer((w, h))
     fbo = ctx.framebuffer(color_attachments=[color], depth_attachment=depth)
     try:
@@ -88,12 +92,12 @@ def render_rgba(scene: Scene, params: dict | None = None) -> np.ndarray:
         ctx.depth_func = "<"
         fbo.clear(*scene.background, 0.0, depth=1.0)
         vao.render(moderngl.TRIANGLES)
-        raw = fbo.read(components=4, alignment=1)
+        raw = fbo.read(components=4, alignment=1, dtype="f4" if float32 else "f1")
     finally:
         for obj in (vao, vbo, ibo, fbo, color, depth):
             if obj is not None:
                 obj.release()
-    img = np.frombuffer(raw, np.uint8).reshape(h, w, 4)
+    img = np.frombuffer(raw, np.float32 if float32 else np.uint8).reshape(h, w, 4)
     return img[::-1].copy()  # GL rows are bottom-up: flip once, here
 
 

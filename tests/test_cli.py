@@ -364,7 +364,9 @@ def test_script_renders_with_one_warning_line(tmp_path):
     assert len(lines) == 1 and lines[0].startswith("difflight: warning:") and "light.strength" in lines[0], p.stderr
     img = read(out)
     assert img.shape == (H, W, 4)
-    np.testing.assert_array_equal(img[..., 3], np.where(dl.coverage(dl.load_scene(path)), 255, 0))
+    with pytest.warns(UserWarning, match="light.strength"):
+        scene = dl.load_scene(path)
+    np.testing.assert_array_equal(img[..., 3], np.where(dl.coverage(scene), 255, 0))
 
 
 # --- demo --------------------------------------------------------------------------------------

@@ -304,3 +304,19 @@ def test_load_obj_with_degenerate_triangles(tmp_path):
     m = dl.load_mesh(path)
     np.testing.assert_array_equal(m.faces, [[0, 1, 2], [3, 4, 5]])
     assert np.all(np.isfinite(m.normals))
+
+
+def test_glb_node_transform_is_baked_into_vertices_and_normals(tmp_path):
+    src = small_mesh()
+    fake = np.tile([1.0, 0.0, 0.0], (len(src.vertices), 1))
+    mesh = trimesh.Trimesh(src.vertices, src.faces, vertex_normals=fake, process=False)
+    scene = trimesh.Scene()
+    turn = trimesh.transformations.rotation_matrix(np.pi / 2, [0, 0, 1])  # x -> y
+    turn[:3, 3] = [1.0, 2.0, 3.0]
+    scene.add_geometry(mesh, transform=turn)
+    path = tmp_path / "moved.glb"
+    path.write_bytes(trimesh.exchange.gltf.export_glb(scene, include_normals=True))
+    m = dl.load_mesh(path)
+    np.testing.assert_allclose(m.vertices, src.vertices @ turn[:3, :3].T + [1.0, 2.0, 3.0], atol=1e-5)
+    np.testing.assert_array_equal(m.faces, src.faces)
+    np.testing.assert_allclose(m.normals, np.tile([0.0, 1.0, 0.0], (len(src.vertices), 1)), atol=1e-5)

@@ -1,0 +1,254 @@
+"""Fitting: gradients, recovery of true parameters from the GL driver's images, bad input."""
+
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import difflight as dl
+from difflight import fit as F
+from difflight import fp32, pipeline
+
+SPHERE = dl.builtin("sphere")
+LIGHTS = {"directional": dl.Light(kind="directional"), "point": dl.Light(kind="point", position=(2.5, 2.0, 3.0))}
+
+
+def small_scene(model, interp, light="directional", size=(24, 24)):
+    return dl.Scene(mesh=SPHERE, size=size, rotate_deg=(20.0, 30.0, 0.0), camera=dl.Camera(eye=(0.0, 0.0, 3.0)),
+                    light=LIGHTS[light], material=dl.Material(model=model, interp=interp, color=(0.6, 0.4, 0.3)))
+
+
+# --- gradients against central finite differences in float64 ----------------------------------
+
+CASES = [(m, i, li) for m in dl.MODELS for i in ("gouraud", "phong", "flat") for li in LIGHTS]
+
+
+@pytest.mark.parametrize("model,interp,light", CASES)
+def test_gradient_matches_central_differences(model, interp, light):
+    """d loss / d parameter for every fittable parameter the model uses, against central finite
+    differences of the same model computed in float64 (plain arithmetic, not the driver's float32)."""
+    scene = small_scene(model, interp, light)
+    fixed = pipeline.fixed_of(scene)
+    cfg = (model, interp, light)
+    p0 = pipeline.params_of(scene)
+    target = pipeline.shade(*cfg, fixed, {**p0, "color": jnp.array([0.3, 0.5, 0.45]), "shininess": jnp.float32(12.0),
+                                           "k": jnp.float32(0.4), "toon_levels": jnp.array([0.9, 0.6, 0.3, 0.1])})
+    names = sorted(F.used_parameters(scene))
+    p = {**p0, "shininess": jnp.float32(18.0), "k": jnp.float32(0.55), "ambient": jnp.array([0.05, 0.08, 0.02])}
+
+    def loss(q):
+        return jnp.mean((pipeline.shade(*cfg, fixed, q) - target) ** 2)
+
+    grad = jax.jit(jax.grad(loss))(p)
+    rng = np.random.default_rng(0)
+    with jax.enable_x64(True), fp32.plain_arithmetic():
+        fixed64 = jax.tree_util.tree_map(lambda a: a.astype(jnp.float64) if a.dtype == jnp.float32 else a, fixed)
+        target64 = target.astype(jnp.float64)
+        loss64 = jax.jit(lambda q: jnp.mean((pipeline.shade(*cfg, fixed64, q) - target64) ** 2))
+        p64 = {k: jnp.asarray(v, jnp.float64) for k, v in p.items()}
+        for name in names:
+            v = rng.normal(size=np.shape(p[name]))
+            v = v / np.linalg.norm(v)
+            h = 1e-6
+            fd = (float(loss64({**p64, name: p64[name] + h * v})) - float(loss64({**p64, name: p64[name] - h * v}))) / (2 * h)
+            g = float(np.sum(np.asarray(grad[name], np.float64) * v))
+            assert np.isfinite(g)
+            assert g == pytest.approx(fd, rel=2e-2, abs=1e-6), (name, g, fd)
+
+
+# --- recovery from the driver's images ----------------------------------------------------------
+
+FITS = {
+    "lambert": ["color", "light_direction"],
+    "phong": ["color", "shininess", "light_direction"],
+    "blinn": ["color", "shininess", "light_direction"],
+    "toon": ["color"],
+    "minnaert": ["color", "k", "light_direction"],
+}
+
+
+def _angle(a, b):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1)))
+
+
+def _true_and_start(model, interp, seed):
+    rng = np.random.default_rng(seed)
+    base = dl.Scene(mesh=SPHERE, size=(96, 96), camera=dl.Camera(eye=(0.0, 0.0, 3.2)), light=LIGHTS["directional"],
+                    material=dl.Material(model=model, interp=interp))
+    d = np.array([2.0, -1.0, -1.0]) / np.sqrt(6.0) + rng.normal(scale=0.2, size=3)
+    true = dataclasses.replace(
+        base.with_overrides(color=tuple(rng.uniform(0.2, 0.8, 3)), shininess=float(rng.uniform(10.0, 80.0)),
+                            k=float(rng.uniform(0.3, 0.9))),
+        light=dataclasses.replace(base.light, direction=tuple(d / np.linalg.norm(d))))
+    names = FITS[model]
+    defaults = dl.Material(model=model, interp=interp)  # the lecture's values
+    start = true.with_overrides(**{n: getattr(defaults, n) for n in names if n in ("color", "shininess", "k")})
+    if "light_direction" in names:
+        start = dataclasses.replace(start, light=base.light)
+    return true, start, names
+
+
+def _errors(res, true):
+    e = {"color": float(np.abs(res.params["color"] - np.asarray(true.material.color)).max())}
+    if "shininess" in res.params:
+        e["shininess"] = abs(float(res.params["shininess"]) / true.material.shininess - 1.0)
+    if "k" in res.params:
+        e["k"] = abs(float(res.params["k"]) - true.material.k)
+    if "light_direction" in res.params:
+        e["light_direction"] = _angle(res.params["light_direction"], true.light.direction)
+    return e
+
+
+@pytest.mark.parametrize("model", dl.MODELS)
+@pytest.mark.parametrize("interp", ["gouraud", "phong"])
+def test_recovers_true_parameters_from_the_driver(gl, model, interp):
+    """Targets drawn by the GL reference (real GLSL on the driver) from random true parameters,
+    fitted from the lecture's defaults. Then with Gaussian noise of sigma 2/255 (added to the
+    driver's float output, then quantized to 8 bits): errors within what the standard errors say."""
+    true, start, names = _true_and_start(model, interp, seed=hash((model, interp)) % 1000)
+    target = gl.render_rgba(true)
+    res = F.fit(start, target, fit=names)
+    assert res.success, res.message
+    err = _errors(res, true)
+    assert err["color"] <= 2 / 255, err
+    assert err.get("shininess", 0.0) <= 0.02, err
+    assert err.get("k", 0.0) <= 0.02, err
+    assert err.get("light_direction", 0.0) <= 0.5, err
+
+    rng = np.random.default_rng(7)
+    clean = gl.render_rgba(true, float32=True)
+    noisy = clean.copy()
+    noisy[..., :3] += rng.normal(scale=2 / 255, size=noisy[..., :3].shape).astype(np.float32)
+    target8 = dl.to_unorm8(np.clip(noisy, 0, 1))
+    target8[..., 3] = np.where(clean[..., 3] > 0, 255, 0)
+    res = F.fit(start, target8, fit=names)
+    assert res.success, res.message
+    for n in names:
+        fitted, se = np.asarray(res.params[n], float), np.asarray(res.stderr[n], float)
+        if n == "light_direction":
+            truth = np.asarray(true.light.direction) / np.linalg.norm(true.light.direction)
+            fitted = fitted / np.linalg.norm(fitted)
+        else:
+            truth = np.asarray(getattr(true.material, n), float)
+        assert np.all(se > 0), (n, se)
+        assert np.all(np.abs(fitted - truth) <= 4 * se + 1e-6), (n, fitted, truth, se)
+
+
+def test_solvers_all_run_and_lm_dogleg_recover(gl):
+    true, start, _ = _true_and_start("phong", "phong", seed=3)
+    target = gl.render_rgba(true)
+    losses = {}
+    for solver in F.SOLVERS:
+        res = F.fit(start, target, fit=["color", "shininess"], solver=solver, max_steps=64)
+        losses[solver] = res.loss
+        assert np.isfinite(res.loss)
+        if solver in ("lm", "dogleg"):
+            assert res.success and _errors(res, true)["color"] <= 2 / 255
+    init = F.fit(start, target, fit=["color"], max_steps=1)
+    assert all(v < init.loss * 1.0001 + 1e-3 for v in losses.values()), losses
+
+
+def test_multistart_keeps_the_best_and_reports_it():
+    scene = small_scene("blinn", "phong", size=(32, 32))
+    true = scene.with_overrides(shininess=60.0, color=(0.2, 0.5, 0.7))
+    target = dl.to_unorm8(dl.render(true))
+    res = F.fit(scene, target, fit=["color", "shininess"], starts=3, progress=False)
+    assert res.starts == 3 and res.success
+    assert abs(float(res.params["shininess"]) - 60.0) / 60.0 < 0.02
+
+
+def test_second_fit_does_not_compile_again():
+    events = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda name, *a, **k: events.append(name) if name == "/jax/core/compile/backend_compile_duration" else None)
+    scene = small_scene("phong", "phong", size=(32, 32))
+    target = dl.to_unorm8(dl.render(scene.with_overrides(shininess=40.0)))
+    F.fit(scene, target, fit=["shininess"])
+    n = len(events)
+    assert n > 0
+    F.fit(scene.with_overrides(color=(0.5, 0.5, 0.5)), target, fit=["shininess"])
+    assert len(events) == n, f"{len(events) - n} new compilations"
+
+
+# --- bad input ----------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def phong_scene():
+    return small_scene("phong", "phong", size=(32, 32))
+
+
+def test_bad_fit_inputs_raise_input_error(phong_scene, tmp_path):
+    target = dl.to_unorm8(dl.render(phong_scene))
+    with pytest.raises(dl.InputError, match="expected an image of 32x32"):
+        F.fit(phong_scene, target[:16], fit=["color"])
+    with pytest.raises(dl.InputError, match="empty mask"):
+        F.fit(phong_scene, target, fit=["color"], mask=np.zeros((32, 32), bool))
+    with pytest.raises(dl.InputError, match="expected parameters among"):
+        F.fit(phong_scene, target, fit=["colour"])
+    with pytest.raises(dl.InputError, match="k is not used by the phong model"):
+        F.fit(phong_scene, target, fit=["k"])
+    with pytest.raises(dl.InputError, match="light_position is not used"):
+        F.fit(phong_scene, target, fit=["light_position"])
+    with pytest.raises(dl.InputError, match="solver"):
+        F.fit(phong_scene, target, fit=["color"], solver="newton")
+
+
+def test_grey_and_16_bit_targets_are_converted(phong_scene, tmp_path):
+    import imageio.v3 as iio
+
+    img = dl.to_unorm8(dl.render(phong_scene))
+    grey = img.mean(-1).round().astype(np.uint8)
+    iio.imwrite(tmp_path / "grey.png", grey)
+    iio.imwrite(tmp_path / "deep.png", grey.astype(np.uint16) * 257)  # 16-bit grey
+    g = dl.read_png(tmp_path / "grey.png")
+    assert g.shape == (32, 32, 3) and np.array_equal(g[..., 0], grey)
+    d = dl.read_png(tmp_path / "deep.png")
+    assert d.dtype == np.uint8 and d.shape == (32, 32, 3) and np.array_equal(d[..., 1], grey)
+    assert F.fit(phong_scene, d, fit=["color"]).success
+
+
+def _cli(argv, capsys):
+    from difflight.cli import main
+
+    rc = main(argv)
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def test_cli_fit_writes_table_json_and_images(phong_scene, tmp_path, capsys):
+    true = phong_scene.with_overrides(color=(0.3, 0.6, 0.5), shininess=25.0)
+    scene_file = tmp_path / "s.toml"
+    scene_file.write_text('size = [32, 32]\n[mesh]\nbuiltin = "sphere"\nrotate_deg = [20.0, 30.0, 0.0]\n'
+                          '[camera]\neye = [0.0, 0.0, 3.0]\n[material]\nmodel = "phong"\ninterp = "phong"\ncolor = [0.6, 0.4, 0.3]\n')
+    dl.write_png(tmp_path / "t.png", dl.to_unorm8(dl.render(true)))
+    rc, out, err = _cli([ "fit", str(tmp_path / "t.png"), str(scene_file), "--fit", "color,shininess",
+                          "--json", str(tmp_path / "r.json"), "-o", str(tmp_path / "f.png")], capsys)
+    assert rc == 0, err
+    assert "shininess" in out and "std. error" in out
+    doc = json.loads((tmp_path / "r.json").read_text())
+    assert set(doc) >= {"params", "stderr", "loss", "steps", "success", "message", "seconds"}
+    assert isinstance(doc["params"]["color"], list) and len(doc["params"]["color"]) == 3
+    assert abs(doc["params"]["shininess"] - 25.0) < 0.5
+    assert (tmp_path / "f.png").exists() and (tmp_path / "f-residual.png").exists()
+
+
+@pytest.mark.parametrize("bad", [
+    ["--fit", "k"],                       # not used by phong
+    ["--fit", "colour"],                  # unknown name
+    ["--solver", "newton"],
+    ["--size", "16x16"],                  # target of the wrong size
+])
+def test_cli_fit_bad_input_exit_2_one_line(phong_scene, tmp_path, capsys, bad):
+    dl.write_png(tmp_path / "t.png", dl.to_unorm8(dl.render(phong_scene)))
+    scene_file = tmp_path / "s.toml"
+    scene_file.write_text('size = [32, 32]\n[mesh]\nbuiltin = "sphere"\n[material]\nmodel = "phong"\n')
+    rc, out, err = _cli(["fit", str(tmp_path / "t.png"), str(scene_file), "-o", str(tmp_path / "f.png"), *bad], capsys)
+    assert rc == 2
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("difflight: error:") and "Traceback" not in err
+    assert not (tmp_path / "f.png").exists()
