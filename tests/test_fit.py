@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import zlib
 
 import jax
 import jax.numpy as jnp
@@ -109,7 +110,7 @@ def test_recovers_true_parameters_from_the_driver(gl, model, interp):
     """Targets drawn by the GL reference (real GLSL on the driver) from random true parameters,
     fitted from the lecture's defaults. Then with Gaussian noise of sigma 2/255 (added to the
     driver's float output, then quantized to 8 bits): errors within what the standard errors say."""
-    true, start, names = _true_and_start(model, interp, seed=hash((model, interp)) % 1000)
+    true, start, names = _true_and_start(model, interp, seed=zlib.crc32(f"{model}-{interp}".encode()))
     target = gl.render_rgba(true)
     res = F.fit(start, target, fit=names)
     assert res.success, res.message
@@ -140,6 +141,7 @@ def test_recovers_true_parameters_from_the_driver(gl, model, interp):
 
 def test_solvers_all_run_and_lm_dogleg_recover(gl):
     true, start, _ = _true_and_start("phong", "phong", seed=3)
+    start = dataclasses.replace(start, light=true.light)  # fit colour and shininess only
     target = gl.render_rgba(true)
     losses = {}
     for solver in F.SOLVERS:
