@@ -1,0 +1,200 @@
+"""Benchmarks: difflight beside the real driver, measured in the same run.
+
+    python -m experiments.bench [--quick] [--json OUT]
+
+Prints one table. Every figure is a median over repeated calls after warm-up (compilation
+excluded, except where a row says "cold"). The reference is `difflight.reference` on the EGL
+driver (Mesa llvmpipe on a CPU machine), with the same shaders, read-back included; the ratio
+is difflight's time over the driver's. Timings on a shared machine are noisy; ratios measured
+in the same run are what to compare.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import statistics
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import difflight as dl
+from difflight import fit as fit_mod
+from difflight import pipeline, reference
+
+SIZES = (128, 256, 512, 1024)
+COUNTS = (1_000, 10_000, 100_000, 1_000_000)
+
+
+def mesh_of(kind: str, count: int) -> dl.Mesh:
+    """A built-in mesh with about ``count`` triangles."""
+    if kind == "sphere":
+        s = max(3, int(round(np.sqrt(count / 4))))
+        return dl.mesh.sphere(stacks=s, slices=2 * s)
+    if kind == "torus":
+        major = max(3, int(round(np.sqrt(count))))
+        return dl.mesh.torus(major=major, minor=max(3, int(round(count / (2 * major)))))
+    from data_gen.teapot import build
+
+    n = max(1, int(round(np.sqrt(count / 64))))
+    v, f = build(n)
+    return dl.make_mesh(v, f, name="teapot")
+
+
+def timed(fn, repeat: int, warmup: int = 1) -> float:
+    """Median seconds of ``fn()`` over ``repeat`` calls after ``warmup`` calls."""
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
+def peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def scene_of(mesh: dl.Mesh, size: int) -> dl.Scene:
+    return dl.Scene(mesh=mesh, size=(size, size), rotate_deg=(25.0, -35.0, 0.0), camera=dl.Camera(eye=(0.0, 0.0, 3.2)),
+                    material=dl.Material(model="phong", interp="phong"))
+
+
+def bench_render(rows, quick: bool, repeat: int):
+    counts = (1_000, 10_000) if quick else COUNTS
+    sizes = (256, 512) if quick else SIZES
+    meshes = ("torus",) if quick else ("torus", "teapot", "sphere")
+    for kind in meshes:
+        for count in counts:
+            mesh = mesh_of(kind, count)
+            for size in sizes:
+                if count >= 1_000_000 and size < 1024 and quick:
+                    continue
+                scene = scene_of(mesh, size)
+                t0 = time.perf_counter()
+                dl.to_unorm8(dl.render(scene))
+                cold = time.perf_counter() - t0
+                ours = timed(lambda: dl.to_unorm8(dl.render(scene)), repeat)
+                gl = timed(lambda: reference.render(scene), repeat)
+                covered = int(dl.coverage(scene).sum())
+                rows.append({"bench": "render", "mesh": kind, "triangles": int(len(mesh.faces)), "size": f"{size}x{size}",
+                             "covered": covered, "difflight_ms": ours * 1e3, "gl_ms": gl * 1e3, "ratio": ours / gl,
+                             "first_call_s": cold, "peak_rss_mb": peak_rss_mb()})
+                print(_fmt_row(rows[-1]), flush=True)
+
+
+def bench_grad(rows, repeat: int):
+    for size in (128, 256):
+        scene = scene_of(mesh_of("torus", 10_000), size)
+        f = dl.renderer(scene)
+        target = f({"color": jnp.array([0.3, 0.6, 0.4])})
+        p = dl.params_of(scene)
+        g = jax.jit(jax.grad(lambda q: jnp.mean((f(q) - target) ** 2)))
+        t0 = time.perf_counter()
+        jax.block_until_ready(g(p))
+        cold = time.perf_counter() - t0
+        warm = timed(lambda: jax.block_until_ready(g(p)), repeat)
+        rows.append({"bench": "gradient (all material parameters)", "size": f"{size}x{size}", "triangles": 10_000,
+                     "difflight_ms": warm * 1e3, "first_call_s": cold})
+        print(_fmt_row(rows[-1]), flush=True)
+
+
+def bench_fit(rows):
+    for size in (128, 256):
+        scene = scene_of(mesh_of("torus", 10_000), size)
+        true = scene.with_overrides(color=(0.3, 0.6, 0.4), shininess=45.0)
+        target = reference.render_rgba(true)
+        t0 = time.perf_counter()
+        r = fit_mod.fit(scene, target, fit=["color", "shininess"])
+        cold = time.perf_counter() - t0
+        warm = statistics.median(_fit_time(scene, target) for _ in range(3))
+        rows.append({"bench": "fit color+shininess (LM)", "size": f"{size}x{size}", "triangles": 10_000,
+                     "cold_s": cold, "warm_s": warm, "steps": r.steps, "success": r.success})
+        print(_fmt_row(rows[-1]), flush=True)
+
+
+def _fit_time(scene, target):
+    t = time.perf_counter()
+    fit_mod.fit(scene, target, fit=["color", "shininess"])
+    return time.perf_counter() - t
+
+
+def bench_vmap(rows, repeat: int):
+    scene = scene_of(mesh_of("torus", 10_000), 128)
+    f = jax.jit(jax.vmap(dl.renderer(scene)))
+    p = dl.params_of(scene)
+    for n in (16, 64):
+        batch = {k: jnp.stack([v] * n) for k, v in p.items()}
+        batch["shininess"] = jnp.linspace(1.0, 200.0, n)
+        jax.block_until_ready(f(batch))
+        t = timed(lambda: jax.block_until_ready(f(batch)), repeat)
+        rows.append({"bench": f"vmap over {n} materials", "size": "128x128", "triangles": 10_000,
+                     "difflight_ms": t * 1e3, "frames_per_s": n / t})
+        print(_fmt_row(rows[-1]), flush=True)
+
+
+def _fmt_row(r: dict) -> str:
+    keys = [k for k in r if k != "bench"]
+    return f"{r['bench']:38s} " + "  ".join(f"{k}={_fmt(r[k])}" for k in keys)
+
+
+def _fmt(v):
+    if isinstance(v, float):
+        return f"{v:.3g}"
+    return str(v)
+
+
+def scaling_exponents(rows):
+    """Least-squares exponents of time ~ triangles^a and time ~ covered^b per render row set."""
+    r = [x for x in rows if x["bench"] == "render"]
+    if len(r) < 4:
+        return {}
+    t = np.log([x["difflight_ms"] for x in r])
+    a = np.c_[np.log([x["triangles"] for x in r]), np.log([max(x["covered"], 1) for x in r]), np.ones(len(r))]
+    coef = np.linalg.lstsq(a, t, rcond=None)[0]
+    return {"triangles": float(coef[0]), "covered_pixels": float(coef[1])}
+
+
+def machine() -> str:
+    cpu = platform.processor() or ""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            cpu = next((ln.split(":", 1)[1].strip() for ln in fh if ln.startswith("model name")), cpu)
+    except OSError:
+        pass
+    return f"{os.cpu_count()} cores, {cpu}; jax {jax.__version__}; reference {reference.driver()}"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m experiments.bench", description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="a small subset (a few minutes)")
+    ap.add_argument("--json", help="also write the rows as JSON here")
+    ap.add_argument("--repeat", type=int, default=7)
+    args = ap.parse_args(argv)
+    print(f"# difflight benchmarks, {time.strftime('%Y-%m-%d')}, {machine()}", flush=True)
+    rows: list = []
+    bench_render(rows, args.quick, args.repeat)
+    bench_grad(rows, args.repeat)
+    bench_fit(rows)
+    bench_vmap(rows, args.repeat)
+    exps = scaling_exponents(rows)
+    if exps:
+        print(f"scaling: time ~ triangles^{exps['triangles']:.2f} x covered_pixels^{exps['covered_pixels']:.2f}")
+    print(f"peak memory (max RSS): {peak_rss_mb():.0f} MB")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({"machine": machine(), "date": time.strftime("%Y-%m-%d"), "rows": rows, "scaling": exps,
+                       "peak_rss_mb": peak_rss_mb()}, fh, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
