@@ -2,7 +2,7 @@
 
 A varying (a per-vertex attribute) is interpolated at each pixel exactly as the driver does
 it: perspective-correct, ``plane(a/w) * (1 / plane(1/w))``, with llvmpipe's plane set-up and
-float32 rounding (`difflight.raster.perspective_eval`), and through the clipper's arithmetic
+float32 rounding (`difflight.raster.plane_coefficients`, `plane_eval`), and through the clipper's arithmetic
 where a triangle was clipped. The interpolation models decide *where* the reflection model
 runs (DESIGN.md, "Interpolation models"):
 
@@ -25,71 +25,74 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .fp32 import mat_vec, normalize
-from .raster import ClipRecipe, Fragments, apply_recipe, perspective_eval
+from .fp32 import mat_vec, mul, normalize
+from .raster import ClipRecipe, Fragments, apply_recipe, plane_coefficients, plane_eval
 
 INTERPS = ("gouraud", "phong", "flat")
 
 
 class PixelSetup(NamedTuple):
-    """What interpolating a varying at each pixel needs, gathered once per scene.
+    """What interpolating a varying needs, computed once per scene.
 
-    xs, ys, oow: (H, W, 3) the pixel's primitive's corners in the driver's setup order;
-    i, j: (H, W) int32 pixel indices; tri: (H, W) int32 original triangle (0 where empty);
-    corner: (H, W, 3) int32 setup-order corner -> corner of the original triangle (0..2) for
-    unclipped primitives, or -> fan corner for clipped ones; fan: (H, W) int32 index into the
-    clipped fans (-1: unclipped); recipe and clip_tri: the clipping recipe and the original
-    triangle of each clipped slot.
+    Per primitive (P = T triangles + 7 per clipped triangle): xs, ys, oow (P, 3) the corners in
+    the driver's setup order; perm (P, 3) setup-order corner -> primitive corner. Per pixel:
+    mask, prim (H, W) the primitive drawn there, i, j (H, W) int32 pixel indices, and
+    inv_w (H, W) ``1 / plane(1/w)``, shared by every varying. recipe and clip_tri: the clipping
+    recipe and the original triangle of each clipped slot.
     """
 
     mask: jax.Array
+    prim: jax.Array
+    i: jax.Array
+    j: jax.Array
+    inv_w: jax.Array
     xs: jax.Array
     ys: jax.Array
     oow: jax.Array
-    i: jax.Array
-    j: jax.Array
-    tri: jax.Array
-    corner: jax.Array
-    fan: jax.Array
+    perm: jax.Array
     recipe: ClipRecipe
     clip_tri: jax.Array
 
 
 def pixel_setup(frags: Fragments) -> PixelSetup:
-    p, pr = frags.prim, frags.prims
+    pr = frags.prims
     h, w = frags.mask.shape
-    n_direct = pr.X.shape[0] - frags.recipe.valid.size
     j, i = jnp.meshgrid(jnp.arange(h, dtype=jnp.int32), jnp.arange(w, dtype=jnp.int32), indexing="ij")
-    fan = jnp.where(p >= n_direct, p - n_direct, -1)
-    return PixelSetup(frags.mask, pr.xs[p], pr.ys[p], pr.oow[p], i, j, jnp.maximum(frags.tri, 0), pr.perm[p], fan,
-                      frags.recipe, frags.clip_tri)
+    wcoef = plane_coefficients(pr.xs, pr.ys, pr.oow)  # per primitive
+    q = plane_eval(tuple(c[frags.prim] for c in wcoef), i, j)
+    inv_w = jnp.float32(1.0) / jnp.where(frags.mask, q, 1.0)
+    return PixelSetup(frags.mask, frags.prim, i, j, inv_w, pr.xs, pr.ys, pr.oow, pr.perm, frags.recipe, frags.clip_tri)
 
 
-def _corner_values(ps: PixelSetup, corner_attr):
-    """Varying values at the setup-order corners of each pixel's primitive: (H, W, 3, C).
+def _prim_corner_values(ps: PixelSetup, corner_attr, ntri: int):
+    """Varying values at every primitive's setup-order corners: (P, 3, C).
 
-    corner_attr(tri_ids (...)) -> (..., 3, C): the attribute at the three corners of triangles.
+    corner_attr(tri_ids (N,)) -> (N, 3, C): the attribute at the three corners of triangles.
     """
-    direct = corner_attr(ps.tri)  # (H, W, 3, C)
-    direct = jnp.take_along_axis(direct, ps.corner[..., None], axis=-2)
-    if ps.clip_tri.shape[0] == 0:
-        return direct
-    fans = apply_recipe(ps.recipe, corner_attr(ps.clip_tri))  # (N, 7, 3, C)
-    fans = fans.reshape((-1,) + fans.shape[-2:])
-    clipped = jnp.take_along_axis(fans[jnp.maximum(ps.fan, 0)], ps.corner[..., None], axis=-2)
-    return jnp.where((ps.fan >= 0)[..., None, None], clipped, direct)
+    vals = corner_attr(jnp.arange(ntri))
+    if ps.clip_tri.shape[0]:
+        fans = apply_recipe(ps.recipe, corner_attr(ps.clip_tri))  # (N, 7, 3, C)
+        vals = jnp.concatenate([vals, fans.reshape((-1,) + fans.shape[-2:])], axis=0)
+    return jnp.take_along_axis(vals, ps.perm[..., None], axis=1)
 
 
-def interpolate_corners(ps: PixelSetup, corner_attr):
-    """A varying given per triangle corner -> (H, W, C) at each pixel (0 where nothing was drawn)."""
-    out = perspective_eval(ps.xs, ps.ys, ps.oow, _corner_values(ps, corner_attr), ps.i, ps.j)
+def interpolate_corners(ps: PixelSetup, corner_attr, ntri: int):
+    """A varying given per triangle corner -> (H, W, C) at each pixel (0 where nothing was drawn).
+
+    As llvmpipe: per primitive, the plane of ``a/w`` (set up from the corners); per pixel,
+    ``plane(a/w)(i, j) * (1 / plane(1/w)(i, j))``.
+    """
+    vals = _prim_corner_values(ps, corner_attr, ntri)  # (P, 3, C)
+    a_w = mul(jnp.swapaxes(vals, -1, -2), ps.oow[:, None, :])  # (P, C, 3)
+    coef = plane_coefficients(ps.xs[:, None, :], ps.ys[:, None, :], a_w)  # 3 x (P, C)
+    out = mul(plane_eval(tuple(c[ps.prim] for c in coef), ps.i[..., None], ps.j[..., None]), ps.inv_w[..., None])
     return jnp.where(ps.mask[..., None], out, 0.0)
 
 
 def interpolate_attribute(attr, faces, frags_or_setup):
     """(V, C) per-vertex attribute -> (H, W, C) at each pixel, as the driver interpolates a varying."""
     ps = frags_or_setup if isinstance(frags_or_setup, PixelSetup) else pixel_setup(frags_or_setup)
-    return interpolate_corners(ps, lambda t: attr[faces[t]])
+    return interpolate_corners(ps, lambda t: attr[faces[t]], faces.shape[0])
 
 
 class Surface(NamedTuple):
@@ -129,11 +132,11 @@ def surface(interp: str, vertices, normals, face_normals, faces, mv, nmat, frags
         return Surface(frags.mask, zeros, zeros, zeros, n, v4[:, :3], normalize(-v4[:, :3]), faces, ps)
     if interp == "phong":
         varyings = jnp.concatenate([n, v4], axis=1)  # vNormal, vVertex
-        vals = interpolate_corners(ps, lambda t: varyings[faces[t]])
+        vals = interpolate_corners(ps, lambda t: varyings[faces[t]], faces.shape[0])
     else:  # flat: every corner carries its face's normal (the reference draws unwelded vertices)
         _, fn = eye_space(vertices[:1].repeat(len(face_normals), 0), face_normals, mv, nmat)
         vals = interpolate_corners(ps, lambda t: jnp.concatenate(
-            [jnp.repeat(fn[t][..., None, :], 3, axis=-2), v4[faces[t]]], axis=-1))
+            [jnp.repeat(fn[t][..., None, :], 3, axis=-2), v4[faces[t]]], axis=-1), faces.shape[0])
     normal = jnp.where(frags.mask[..., None], normalize(vals[..., :3]), 0.0)
     position = vals[..., 3:6]
     return Surface(frags.mask, normal, position, normalize(-position), n, v4[:, :3], normalize(-v4[:, :3]), faces, ps)
@@ -141,4 +144,4 @@ def surface(interp: str, vertices, normals, face_normals, faces, mv, nmat, frags
 
 def gouraud(vertex_color, surf: Surface):
     """(V, 3) per-vertex colours -> (H, W, 3), interpolated unclamped as the varying ``vFinalColor``."""
-    return interpolate_corners(surf.setup, lambda t: vertex_color[surf.faces[t]])
+    return interpolate_corners(surf.setup, lambda t: vertex_color[surf.faces[t]], surf.faces.shape[0])

@@ -221,6 +221,7 @@ class Prims(NamedTuple):
     zs: jax.Array  # (P, 3) float32 window z
     oow: jax.Array  # (P, 3) float32 1 / clip w
     perm: jax.Array  # (P, 3) int32 setup corner -> prim corner
+    zplane: jax.Array  # (P, 3) float32 the depth plane (z0, dzdx, dzdy) as llvmpipe sets it up
     bbox: jax.Array  # (P, 4) int32 sample box i0, i1, j0, j1 (inclusive)
     valid: jax.Array  # (P,) bool
 
@@ -266,7 +267,8 @@ def _setup(pos, new_vertex, valid, width, height):
     i1, j1 = jnp.minimum(i1, width - 1), jnp.minimum(j1, height - 1)
     valid = valid & (area != 0) & (i1 >= i0) & (j1 >= j0) & jnp.all(w > 0, axis=1)
     bbox = jnp.stack([i0, i1, j0, j1], axis=1).astype(jnp.int32)
-    return Prims(X, Y, xs, ys, zs, oow, perm, bbox, valid)
+    zplane = jnp.stack(plane_coefficients(xs, ys, zs), axis=-1)
+    return Prims(X, Y, xs, ys, zs, oow, perm, zplane, bbox, valid)
 
 
 @functools.partial(jax.jit, static_argnames=("width", "height"))
@@ -306,17 +308,6 @@ def plane_eval(coef, i, j):
     a0, dadx, dady = coef
     fi, fj = i.astype(jnp.float32), j.astype(jnp.float32)
     return fma(dady, fj, fma(dadx, fi, a0))
-
-
-def perspective_eval(xs, ys, oow, values, i, j):
-    """A varying at pixel (i, j): ``plane(a/w) * (1 / plane(1/w))`` as llvmpipe computes it.
-
-    xs, ys, oow: (..., 3) setup-order corners; values: (..., 3, C) at those corners.
-    """
-    q = plane_eval(plane_coefficients(xs, ys, oow), i, j)
-    a = plane_eval(plane_coefficients(xs[..., None, :], ys[..., None, :], mul(jnp.moveaxis(values, -2, -1), oow[..., None, :])),
-                   i[..., None], j[..., None])
-    return mul(a, (jnp.float32(1.0) / q)[..., None])
 
 
 # --- coverage and depth ---------------------------------------------------------------------
@@ -370,8 +361,8 @@ def _cover(buf, prims: Prims, order, idx, *, area: int, width: int, height: int)
         e0, e1, e2 = _edges(Xb, Yb, px, py)
         b0, b1, b2 = _tie_bias(Xb, Yb)
         inside = inside & (e0 + b0 >= 0) & (e1 + b1 >= 0) & (e2 + b2 >= 0)
-        a0, dzdx, dzdy = plane_coefficients(prims.xs[ids], prims.ys[ids], prims.zs[ids])
-        z = plane_eval((a0[:, None], dzdx[:, None], dzdy[:, None]), pi, pj)
+        zp = prims.zplane[ids]
+        z = plane_eval((zp[:, 0:1], zp[:, 1:2], zp[:, 2:3]), pi, pj)
         d = _depth_key(z)
         inside = inside & (d < DEPTH_MAX)  # LESS against the cleared depth 1.0
         key = (d << 32) | order[ids][:, None].astype(jnp.int64)
@@ -427,8 +418,8 @@ def _resolve(buf, prims: Prims, recipe: ClipRecipe, clip_slot, clip_tri, *, widt
     slot = clip_slot[tri]
     prim = jnp.where(slot >= 0, ntri + slot * _FAN + sub, tri).astype(jnp.int32)
     j, i = jnp.divmod(jnp.arange(width * height, dtype=jnp.int32), width)
-    xs, ys, zs, oow, perm = (a[prim] for a in (prims.xs, prims.ys, prims.zs, prims.oow, prims.perm))
-    depth = plane_eval(plane_coefficients(xs, ys, zs), i, j)
+    xs, ys, oow, perm, zp = (a[prim] for a in (prims.xs, prims.ys, prims.oow, prims.perm, prims.zplane))
+    depth = plane_eval((zp[:, 0], zp[:, 1], zp[:, 2]), i, j)
     # barycentrics of the original triangle: perspective-correct weights of the setup corners,
     # mapped to prim corners, then through the clipped corners' own barycentrics
     b = _screen_weights(xs, ys, i + 0.5, j + 0.5) * oow
