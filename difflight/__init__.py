@@ -2,11 +2,13 @@
 
 The pipeline, one module per stage in the order data flows:
 `mesh` -> `camera` -> `raster` (clip and rasterize) -> `interpolate` -> `reflect` -> `image`,
-assembled by `render`; `scene` reads and validates the scene file.
+assembled by `pipeline`; `scene` reads and validates the scene file; `fitting` recovers
+parameters from images with optimistix; `reference` draws a scene on a real GL driver.
 """
 
 from .camera import look_at, model_matrix, normal_matrix, perspective
 from .errors import InputError
+from .fitting import FITTABLE, SOLVERS, FitResult, fit
 from .image import read_png, to_unorm8, write_png
 from .interpolate import INTERPS, interpolate_attribute
 from .mesh import Mesh, builtin, load_mesh, make_mesh
@@ -16,8 +18,8 @@ from .pipeline import PARAM_NAMES, coverage, params_of, rasterize_scene, render,
 from .scene import Camera, Light, Material, Scene, load_scene, preset
 
 __all__ = [
-    "Camera", "Fragments", "INTERPS", "InputError", "Light", "MODELS", "Material", "Mesh", "PARAM_NAMES",
-    "REFLECTION", "Scene", "blinn", "builtin", "coverage", "interpolate_attribute", "lambert", "load_mesh", "load_scene",
+    "Camera", "FITTABLE", "FitResult", "Fragments", "INTERPS", "InputError", "Light", "MODELS", "Material", "Mesh", "PARAM_NAMES",
+    "REFLECTION", "SOLVERS", "Scene", "blinn", "builtin", "coverage", "fit", "interpolate_attribute", "lambert", "load_mesh", "load_scene",
     "look_at", "make_mesh", "minnaert", "model_matrix", "normal_matrix", "params_of", "perspective", "phong",
     "preset", "rasterize", "rasterize_scene", "read_png", "render", "render_rgba", "renderer", "shade",
     "to_unorm8", "toon", "write_png",

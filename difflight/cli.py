@@ -163,7 +163,7 @@ def _fmt(v) -> str:
 def cmd_fit(args) -> int:
     import json
 
-    from . import fit as fit_mod
+    from . import fitting as fit_mod
     from . import image
 
     scene = _load(args)

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import difflight as dl
-from difflight import fit as fit_mod
+from difflight import fitting as fit_mod
 from difflight import pipeline, reference
 
 SIZES = (128, 256, 512, 1024)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import difflight as dl
-from difflight import fit as F
+from difflight import fitting as F
 from difflight import fp32, pipeline
 
 SPHERE = dl.builtin("sphere")
@@ -62,46 +62,9 @@ def test_gradient_matches_central_differences(model, interp, light):
 
 # --- recovery from the driver's images ----------------------------------------------------------
 
-FITS = {
-    "lambert": ["color", "light_direction"],
-    "phong": ["color", "shininess", "light_direction"],
-    "blinn": ["color", "shininess", "light_direction"],
-    "toon": ["color"],
-    "minnaert": ["color", "k", "light_direction"],
-}
-
-
-def _angle(a, b):
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    return np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1)))
-
-
-def _true_and_start(model, interp, seed):
-    rng = np.random.default_rng(seed)
-    base = dl.Scene(mesh=SPHERE, size=(96, 96), camera=dl.Camera(eye=(0.0, 0.0, 3.2)), light=LIGHTS["directional"],
-                    material=dl.Material(model=model, interp=interp))
-    d = np.array([2.0, -1.0, -1.0]) / np.sqrt(6.0) + rng.normal(scale=0.2, size=3)
-    true = dataclasses.replace(
-        base.with_overrides(color=tuple(rng.uniform(0.2, 0.8, 3)), shininess=float(rng.uniform(10.0, 80.0)),
-                            k=float(rng.uniform(0.3, 0.9))),
-        light=dataclasses.replace(base.light, direction=tuple(d / np.linalg.norm(d))))
-    names = FITS[model]
-    defaults = dl.Material(model=model, interp=interp)  # the lecture's values
-    start = true.with_overrides(**{n: getattr(defaults, n) for n in names if n in ("color", "shininess", "k")})
-    if "light_direction" in names:
-        start = dataclasses.replace(start, light=base.light)
-    return true, start, names
-
-
-def _errors(res, true):
-    e = {"color": float(np.abs(res.params["color"] - np.asarray(true.material.color)).max())}
-    if "shininess" in res.params:
-        e["shininess"] = abs(float(res.params["shininess"]) / true.material.shininess - 1.0)
-    if "k" in res.params:
-        e["k"] = abs(float(res.params["k"]) - true.material.k)
-    if "light_direction" in res.params:
-        e["light_direction"] = _angle(res.params["light_direction"], true.light.direction)
-    return e
+from experiments.recovery import errors as _errors  # noqa: E402
+from experiments.recovery import noisy_target  # noqa: E402
+from experiments.recovery import true_and_start as _true_and_start  # noqa: E402
 
 
 @pytest.mark.parametrize("model", dl.MODELS)
@@ -120,12 +83,7 @@ def test_recovers_true_parameters_from_the_driver(gl, model, interp):
     assert err.get("k", 0.0) <= 0.02, err
     assert err.get("light_direction", 0.0) <= 0.5, err
 
-    rng = np.random.default_rng(7)
-    clean = gl.render_rgba(true, float32=True)
-    noisy = clean.copy()
-    noisy[..., :3] += rng.normal(scale=2 / 255, size=noisy[..., :3].shape).astype(np.float32)
-    target8 = dl.to_unorm8(np.clip(noisy, 0, 1))
-    target8[..., 3] = np.where(clean[..., 3] > 0, 255, 0)
+    target8 = noisy_target(true, 2 / 255)
     res = F.fit(start, target8, fit=names)
     assert res.success, res.message
     for n in names:
