@@ -42,6 +42,7 @@ reuses the compiled kernels). Work follows triangles + covered pixels, not trian
 from __future__ import annotations
 
 import functools
+import os
 from typing import NamedTuple
 
 import jax
@@ -49,6 +50,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from .errors import InputError
 from .fp32 import fma, mat_vec, mul
 
 SUBPIXEL_BITS = 8
@@ -482,12 +484,46 @@ def _groups(bbox: np.ndarray, ids: np.ndarray):
     return [(int(_AREA_BASE ** lv), ids[srt[s:e]].astype(np.int32)) for lv, s, e in zip(levels, starts, ends)]
 
 
+# Peak memory of rasterizing and shading, measured (experiments/bench.py): about 300 bytes per
+# triangle and 250 per pixel above a fixed overhead (1M triangles at 1024x1024: 1.1 GB peak RSS).
+BYTES_PER_TRIANGLE = 400
+BYTES_PER_PIXEL = 400
+BYTES_OVERHEAD = 256 << 20
+
+
+def estimate_bytes(ntri: int, width: int, height: int) -> int:
+    """A generous estimate of the memory rendering ``ntri`` triangles at ``width x height`` needs."""
+    return BYTES_PER_TRIANGLE * ntri + BYTES_PER_PIXEL * width * height + BYTES_OVERHEAD
+
+
+def available_bytes() -> int:
+    """Memory available to this process now (``MemAvailable``), or the physical memory."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def check_memory(ntri: int, width: int, height: int) -> None:
+    """Refuse up front, with `InputError`, what would not fit in the memory at hand."""
+    need, have = estimate_bytes(ntri, width, height), available_bytes()
+    if need > have:
+        raise InputError(f"scene: expected a scene that fits in memory: {ntri} triangles at {width}x{height} need about "
+                         f"{need / 2**30:.1f} GiB, {have / 2**30:.1f} GiB available")
+
+
 def rasterize(clip, faces, width: int, height: int) -> Fragments:
     """Rasterize triangles given in clip space.
 
     clip: (V, 4) float32 clip-space positions. faces: (F, 3) int32. width, height: viewport.
-    Returns `Fragments` with rows in GL order (row 0 = bottom).
+    Returns `Fragments` with rows in GL order (row 0 = bottom). Raises `InputError` up front if
+    the job would not fit in the memory available (`check_memory`).
     """
+    check_memory(len(faces), width, height)
     with jax.enable_x64(True):
         clip_np = np.asarray(clip, np.float32)
         faces_np = np.asarray(faces, np.int32)
