@@ -16,14 +16,16 @@ import numpy as np
 from .errors import InputError
 
 
-def finish(color_gl, mask_gl, background):
-    """``gl_FragColor`` (H, W, 3) in GL row order -> the framebuffer as an image, top row first.
+def finish(color, pix, valid, background_gl):
+    """``gl_FragColor`` of the fragments -> the framebuffer as an image, top row first.
 
-    Colours are clamped to [0, 1] (as GL does on writing a unorm framebuffer); uncovered
-    pixels keep the clear colour.
+    color (N, 3) per fragment; pix (N,) their GL-order linear pixel indices; valid (N,);
+    background_gl (H, W, 3) the clear colour. Colours are clamped to [0, 1] (as GL does on
+    writing a unorm framebuffer); uncovered pixels keep the clear colour.
     """
-    rgb = jnp.where(mask_gl[..., None], jnp.clip(color_gl, 0.0, 1.0), jnp.asarray(background, jnp.float32))
-    return rgb[::-1]
+    h, w, _ = background_gl.shape
+    rgb = background_gl.reshape(-1, 3).at[jnp.where(valid, pix, h * w)].set(jnp.clip(color, 0.0, 1.0), mode="drop")
+    return rgb.reshape(h, w, 3)[::-1]
 
 
 def to_unorm8(image) -> np.ndarray:

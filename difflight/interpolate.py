@@ -34,14 +34,18 @@ INTERPS = ("gouraud", "phong", "flat")
 class PixelSetup(NamedTuple):
     """What interpolating a varying needs, computed once per scene.
 
-    Per primitive (P = T triangles + 7 per clipped triangle): xs, ys, oow (P, 3) the corners in
-    the driver's setup order; perm (P, 3) setup-order corner -> primitive corner. Per pixel:
-    mask, prim (H, W) the primitive drawn there, i, j (H, W) int32 pixel indices, and
-    inv_w (H, W) ``1 / plane(1/w)``, shared by every varying. recipe and clip_tri: the clipping
-    recipe and the original triangle of each clipped slot.
+    The covered pixels are compacted into a list of N fragments (N = the covered count rounded
+    up to a power of two, so that shapes, and compiled programs, change rarely); all per-pixel
+    work runs on that list. Per fragment: valid (N,) bool; pix (N,) int32 the GL-order linear
+    pixel index (H W for padding); prim (N,) the primitive drawn there; i, j (N,) int32 pixel
+    indices; inv_w (N,) ``1 / plane(1/w)``, shared by every varying. Per primitive (P = T
+    triangles + 7 per clipped triangle): xs, ys, oow (P, 3) the corners in the driver's setup
+    order; perm (P, 3) setup-order corner -> primitive corner. recipe and clip_tri: the
+    clipping recipe and the original triangle of each clipped slot.
     """
 
-    mask: jax.Array
+    valid: jax.Array
+    pix: jax.Array
     prim: jax.Array
     i: jax.Array
     j: jax.Array
@@ -54,14 +58,25 @@ class PixelSetup(NamedTuple):
     clip_tri: jax.Array
 
 
-def pixel_setup(frags: Fragments) -> PixelSetup:
+def fragment_count(frags: Fragments) -> int:
+    """The fragment list's length for these fragments: the covered count as a power of two (>= 64)."""
+    n = int(jnp.sum(frags.mask))
+    return max(64, 1 << max(0, (n - 1).bit_length()))
+
+
+def pixel_setup(frags: Fragments, nfrag: int) -> PixelSetup:
     pr = frags.prims
     h, w = frags.mask.shape
-    j, i = jnp.meshgrid(jnp.arange(h, dtype=jnp.int32), jnp.arange(w, dtype=jnp.int32), indexing="ij")
+    (pix,) = jnp.nonzero(frags.mask.reshape(-1), size=nfrag, fill_value=h * w)
+    valid = pix < h * w
+    safe = jnp.where(valid, pix, 0)
+    j, i = (safe // w).astype(jnp.int32), (safe % w).astype(jnp.int32)
+    prim = frags.prim.reshape(-1)[safe]
     wcoef = plane_coefficients(pr.xs, pr.ys, pr.oow)  # per primitive
-    q = plane_eval(tuple(c[frags.prim] for c in wcoef), i, j)
-    inv_w = jnp.float32(1.0) / jnp.where(frags.mask, q, 1.0)
-    return PixelSetup(frags.mask, frags.prim, i, j, inv_w, pr.xs, pr.ys, pr.oow, pr.perm, frags.recipe, frags.clip_tri)
+    q = plane_eval(tuple(c[prim] for c in wcoef), i, j)
+    inv_w = jnp.float32(1.0) / jnp.where(valid, q, 1.0)
+    return PixelSetup(valid, pix.astype(jnp.int32), prim, i, j, inv_w, pr.xs, pr.ys, pr.oow, pr.perm, frags.recipe,
+                      frags.clip_tri)
 
 
 def _prim_corner_values(ps: PixelSetup, corner_attr, ntri: int):
@@ -77,7 +92,7 @@ def _prim_corner_values(ps: PixelSetup, corner_attr, ntri: int):
 
 
 def interpolate_corners(ps: PixelSetup, corner_attr, ntri: int):
-    """A varying given per triangle corner -> (H, W, C) at each pixel (0 where nothing was drawn).
+    """A varying given per triangle corner -> (N, C) at each fragment (0 for padding).
 
     As llvmpipe: per primitive, the plane of ``a/w`` (set up from the corners); per pixel,
     ``plane(a/w)(i, j) * (1 / plane(1/w)(i, j))``.
@@ -86,22 +101,30 @@ def interpolate_corners(ps: PixelSetup, corner_attr, ntri: int):
     a_w = mul(jnp.swapaxes(vals, -1, -2), ps.oow[:, None, :])  # (P, C, 3)
     coef = plane_coefficients(ps.xs[:, None, :], ps.ys[:, None, :], a_w)  # 3 x (P, C)
     out = mul(plane_eval(tuple(c[ps.prim] for c in coef), ps.i[..., None], ps.j[..., None]), ps.inv_w[..., None])
-    return jnp.where(ps.mask[..., None], out, 0.0)
+    return jnp.where(ps.valid[..., None], out, 0.0)
 
 
-def interpolate_attribute(attr, faces, frags_or_setup):
-    """(V, C) per-vertex attribute -> (H, W, C) at each pixel, as the driver interpolates a varying."""
-    ps = frags_or_setup if isinstance(frags_or_setup, PixelSetup) else pixel_setup(frags_or_setup)
-    return interpolate_corners(ps, lambda t: attr[faces[t]], faces.shape[0])
+def to_pixels(values, ps: PixelSetup, shape, fill=0.0):
+    """(N, C) per-fragment values -> (H, W, C) per pixel (GL row order), ``fill`` elsewhere."""
+    h, w = shape
+    out = jnp.full((h * w, values.shape[-1]), fill, values.dtype)
+    return out.at[jnp.where(ps.valid, ps.pix, h * w)].set(values, mode="drop").reshape(h, w, -1)
+
+
+def interpolate_attribute(attr, faces, frags: Fragments):
+    """(V, C) per-vertex attribute -> (H, W, C) at each pixel (GL row order), as the driver
+    interpolates a varying; 0 where nothing was drawn."""
+    ps = pixel_setup(frags, fragment_count(frags))
+    return to_pixels(interpolate_corners(ps, lambda t: attr[faces[t]], faces.shape[0]), ps, frags.mask.shape)
 
 
 class Surface(NamedTuple):
     """Everything about the geometry the shading needs, fixed while parameters change.
 
-    mask (H, W) bool coverage. normal, position, view (H, W, 3): the unit eye-space normal,
-    the eye-space position and the unit vector to the eye ``normalize(-p)`` per pixel (phong,
-    flat; zeros for gouraud). vertex_normal, vertex_position, vertex_view (V, 3): the same per
-    vertex (gouraud). faces (F, 3); setup: `PixelSetup`.
+    mask (H, W) bool coverage (GL row order). normal, position, view (N, 3): the unit eye-space
+    normal, the eye-space position and the unit vector to the eye ``normalize(-p)`` per
+    fragment (phong, flat; zeros for gouraud). vertex_normal, vertex_position, vertex_view
+    (V, 3): the same per vertex (gouraud). faces (F, 3); setup: `PixelSetup` (the fragments).
     """
 
     mask: jax.Array
@@ -121,13 +144,13 @@ def eye_space(vertices, normals, mv, nmat):
     return v4, normalize(mat_vec(nmat, normals))
 
 
-def surface(interp: str, vertices, normals, face_normals, faces, mv, nmat, frags: Fragments) -> Surface:
-    """Per-pixel (or per-vertex, for Gouraud) geometry for one interpolation model."""
+def surface(interp: str, vertices, normals, face_normals, faces, mv, nmat, frags: Fragments, nfrag: int) -> Surface:
+    """Per-fragment (or per-vertex, for Gouraud) geometry for one interpolation model."""
     if interp not in INTERPS:
         raise ValueError(f"interp: expected one of {', '.join(INTERPS)}, got {interp!r}")
-    ps = pixel_setup(frags)
+    ps = pixel_setup(frags, nfrag)
     v4, n = eye_space(vertices, normals, mv, nmat)
-    zeros = jnp.zeros(frags.mask.shape + (3,), jnp.float32)
+    zeros = jnp.zeros((nfrag, 3), jnp.float32)
     if interp == "gouraud":
         return Surface(frags.mask, zeros, zeros, zeros, n, v4[:, :3], normalize(-v4[:, :3]), faces, ps)
     if interp == "phong":
@@ -137,11 +160,11 @@ def surface(interp: str, vertices, normals, face_normals, faces, mv, nmat, frags
         _, fn = eye_space(vertices[:1].repeat(len(face_normals), 0), face_normals, mv, nmat)
         vals = interpolate_corners(ps, lambda t: jnp.concatenate(
             [jnp.repeat(fn[t][..., None, :], 3, axis=-2), v4[faces[t]]], axis=-1), faces.shape[0])
-    normal = jnp.where(frags.mask[..., None], normalize(vals[..., :3]), 0.0)
+    normal = jnp.where(ps.valid[..., None], normalize(vals[..., :3]), 0.0)
     position = vals[..., 3:6]
     return Surface(frags.mask, normal, position, normalize(-position), n, v4[:, :3], normalize(-v4[:, :3]), faces, ps)
 
 
 def gouraud(vertex_color, surf: Surface):
-    """(V, 3) per-vertex colours -> (H, W, 3), interpolated unclamped as the varying ``vFinalColor``."""
+    """(V, 3) per-vertex colours -> (N, 3) per fragment, interpolated unclamped as ``vFinalColor``."""
     return interpolate_corners(surf.setup, lambda t: vertex_color[surf.faces[t]], surf.faces.shape[0])

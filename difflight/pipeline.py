@@ -53,7 +53,7 @@ class Fixed(NamedTuple):
 
     surface: interp_mod.Surface
     light_matrix: jax.Array  # (4, 4) world -> eye (uLightMatrix)
-    background: jax.Array  # (3,)
+    background: jax.Array  # (H, W, 3) the clear colour, GL row order
 
 
 def rasterize_scene(scene: Scene) -> raster.Fragments:
@@ -63,9 +63,9 @@ def rasterize_scene(scene: Scene) -> raster.Fragments:
     return raster.rasterize(clip, m.faces, scene.width, scene.height)
 
 
-@functools.partial(jax.jit, static_argnames=("interp",))
-def _surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags):
-    return interp_mod.surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags)
+@functools.partial(jax.jit, static_argnames=("interp", "nfrag"))
+def _surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, nfrag):
+    return interp_mod.surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, nfrag)
 
 
 def fixed_of(scene: Scene, frags: raster.Fragments | None = None) -> Fixed:
@@ -73,8 +73,10 @@ def fixed_of(scene: Scene, frags: raster.Fragments | None = None) -> Fixed:
     frags = rasterize_scene(scene) if frags is None else frags
     m = scene.mesh
     surf = _surface(scene.material.interp, jnp.asarray(m.vertices), jnp.asarray(m.normals), jnp.asarray(m.face_normals),
-                    jnp.asarray(m.faces), jnp.asarray(scene.mv_matrix), jnp.asarray(scene.normal_matrix), frags)
-    return Fixed(surf, jnp.asarray(scene.view_matrix), jnp.asarray(scene.background, jnp.float32))
+                    jnp.asarray(m.faces), jnp.asarray(scene.mv_matrix), jnp.asarray(scene.normal_matrix), frags,
+                    nfrag=interp_mod.fragment_count(frags))
+    bg = np.broadcast_to(np.asarray(scene.background, np.float32), (scene.height, scene.width, 3))
+    return Fixed(surf, jnp.asarray(scene.view_matrix), jnp.asarray(bg))
 
 
 def shade(model: str, interp: str, light: str, fixed: Fixed, params: dict):
@@ -91,7 +93,7 @@ def shade(model: str, interp: str, light: str, fixed: Fixed, params: dict):
     else:
         pos, n, v = surf.position, surf.normal, surf.view
         color = f(n, light_vector(light, pos, fixed.light_matrix, params), v, params)
-    return finish(color, surf.mask, fixed.background)
+    return finish(color, surf.setup.pix, surf.setup.valid, fixed.background)
 
 
 _shade = jax.jit(shade, static_argnums=(0, 1, 2))
