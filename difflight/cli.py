@@ -197,6 +197,44 @@ def cmd_fit(args) -> int:
     return 0 if res.success else 1
 
 
+def cmd_landscape(args) -> int:
+    from . import image
+    from . import landscape as ls
+
+    scene = _load(args)
+    target = image.read_png(args.target)
+    params = [p.strip() for p in args.param.split(",") if p.strip()]
+    if not 1 <= len(params) <= 2:
+        raise InputError(f"--param: expected one parameter or a pair such as color.r,shininess, got {args.param!r}")
+    for p in params:
+        ls.parse_param(scene, p)
+    ranges = args.range.split(",")
+    if len(ranges) != len(params):
+        raise InputError(f"--range: expected one LO:HI per parameter ({len(params)}), got {args.range!r}")
+    steps = args.steps or (200 if len(params) == 1 else 40)
+    if not 2 <= steps <= 100_000:
+        raise InputError(f"--steps: expected an integer in [2, 100000], got {steps}")
+    axes = [ls.grid(*ls.parse_range(r, args.log and k == len(params) - 1), steps, args.log and k == len(params) - 1)
+            for k, r in enumerate(ranges)]
+    true = None
+    if args.true is not None:
+        true = _floats(args.true, len(params), "true") if len(params) > 1 else (float(args.true),)
+    if len(params) == 1:
+        values = axes[0]
+    else:
+        a, b = np.meshgrid(axes[0], axes[1], indexing="xy")
+        values = np.stack([a.ravel(), b.ravel()], axis=1)
+    if os.path.exists(args.output) and not os.path.isdir(args.output):
+        raise InputError(f"-o {args.output}: expected a folder, got a file")
+    loss, grad = ls.landscape(scene, target, params, values)
+    best = int(np.argmin(loss))
+    where = ", ".join(f"{p} = {v:.6g}" for p, v in zip(params, np.atleast_1d(values[best])))
+    print(f"{len(values)} points; lowest loss {loss[best]:.6g} at {where}")
+    for path in ls.write_outputs(args.output, params, values, loss, grad, true, args.log):
+        print(path)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="difflight", description="Differentiable, GL-exact lighting models in JAX.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -225,6 +263,16 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--json", help="write the result as JSON here")
     f.add_argument("-o", "--output", default="fitted.png", help="fitted image (and NAME-residual.png)")
     f.set_defaults(func=cmd_fit)
+    g = sub.add_parser("landscape", help="the loss and its derivative along a parameter (or over a pair)")
+    _scene_args(g)
+    g.add_argument("--target", required=True, help="target PNG (RGBA: alpha is the mask)")
+    g.add_argument("--param", required=True, help="shininess, k, color.r, ... or a pair: color.r,shininess")
+    g.add_argument("--range", required=True, help="LO:HI (a pair: LO:HI,LO:HI)")
+    g.add_argument("--steps", type=int, help="points per axis (default 200; 40 for a pair)")
+    g.add_argument("--log", action="store_true", help="logarithmic spacing (of the last parameter, for a pair)")
+    g.add_argument("--true", help="the true value(s), marked on the plot")
+    g.add_argument("-o", "--output", default="landscape-out", help="output folder")
+    g.set_defaults(func=cmd_landscape)
     return p
 
 

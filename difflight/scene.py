@@ -110,6 +110,7 @@ class Scene:
     light: Light = Light()
     material: Material = Material()
     source: str = "<scene>"
+    mesh_spec: dict | None = None  # the [mesh] table it came from: {"builtin": ...} or {"path": ...}
 
     def __post_init__(self):
         validate(self)
@@ -297,7 +298,47 @@ def scene_from_dict(doc: dict, source: str = "<scene>", base_dir: str = ".") -> 
         light=section(Light, "light"),
         material=section(Material, "material"),
         source=source,
+        mesh_spec=({"builtin": m["builtin"], **({"resolution": dict(m["resolution"])} if "resolution" in m else {})}
+                   if "builtin" in m else {"path": os.path.abspath(os.path.join(base_dir, m["path"]))}),
     )
+
+
+def scene_to_dict(scene: Scene, mesh: dict | None = None) -> dict:
+    """The scene as a TOML-ready document (every key explicit), the inverse of `scene_from_dict`.
+
+    mesh: the [mesh] source, ``{"builtin": name}`` or ``{"path": file}``; by default the one
+    the scene was read from (`Scene.mesh_spec`).
+    """
+    spec = dict(mesh or scene.mesh_spec or {})
+    if not spec:
+        raise InputError(f"{scene.source}: expected a scene read from a file or a mesh source to save, got neither")
+    c, li, m = scene.camera, scene.light, scene.material
+    fl = lambda v: [float(x) for x in v]  # noqa: E731
+    material = {"model": m.model, "interp": m.interp, "color": fl(m.color), "ambient": fl(m.ambient_rgb),
+                "shininess": float(m.shininess), "k": float(m.k), "toon_thresholds": fl(m.toon_thresholds),
+                "toon_levels": fl(m.toon_levels)}
+    return {
+        "size": [int(scene.width), int(scene.height)],
+        "background": fl(scene.background),
+        "mesh": {**spec, "translate": fl(scene.translate), "rotate_deg": fl(scene.rotate_deg), "scale": float(scene.scale)},
+        "camera": {"eye": fl(c.eye), "target": fl(c.target), "up": fl(c.up), "fovy_deg": float(c.fovy_deg),
+                   "near": float(c.near), "far": float(c.far)},
+        "light": {"kind": li.kind, "direction": fl(li.direction), "position": fl(li.position)},
+        "material": material,
+    }
+
+
+def save_scene(scene: Scene, path: str | os.PathLike, mesh: dict | None = None) -> str:
+    """Write the scene as a TOML file (atomically) that `load_scene` reads back to the same scene."""
+    import tomli_w
+
+    text = tomli_w.dumps(scene_to_dict(scene, mesh))
+    path = os.fspath(path)
+    tmp = path + ".tmp"
+    with open(tmp, "w") as fh:
+        fh.write(text)
+    os.replace(tmp, path)
+    return path
 
 
 def load_scene(path: str | os.PathLike) -> Scene:
