@@ -1,0 +1,29 @@
+"""Shared set-up for the experiments: output folder and the lecture's torus scene."""
+
+from __future__ import annotations
+
+import os
+
+import difflight as dl
+
+OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "out")
+
+
+def out_path(*parts: str) -> str:
+    path = os.path.join(OUT, *parts)
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    return path
+
+
+def torus(model: str = "phong", interp: str = "phong", size: int = 128) -> dl.Scene:
+    """The lecture's ex11_02 torus (directional light (2, -1, -1), ambient 0) at a given size."""
+    return dl.preset("ex11_02").with_overrides(model=model, interp=interp, size=(size, size))
+
+
+def pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
