@@ -426,10 +426,14 @@ def _resolve(buf, prims: Prims, recipe: ClipRecipe, clip_slot, clip_tri, *, widt
     # mapped to prim corners, then through the clipped corners' own barycentrics
     b = _screen_weights(xs, ys, i + 0.5, j + 0.5) * oow
     b = b / jnp.sum(b, -1, keepdims=True)
-    corner_bary = jnp.concatenate([jnp.broadcast_to(jnp.eye(3, dtype=jnp.float32), (ntri, 3, 3)),
-                                   apply_recipe(recipe, jnp.broadcast_to(jnp.eye(3, dtype=jnp.float32), (clip_tri.shape[0], 3, 3))).reshape(-1, 3, 3)], 0)
-    cb = jnp.take_along_axis(corner_bary[prim], perm[..., None], axis=1)  # setup order
-    bary = jnp.einsum("pk,pkv->pv", b, cb.astype(jnp.float64))
+    # unclipped: the setup order is a permutation of the corners that is its own inverse
+    bary = jnp.take_along_axis(b, perm, axis=1)
+    if clip_tri.shape[0]:
+        fan_bary = apply_recipe(recipe, jnp.broadcast_to(jnp.eye(3, dtype=jnp.float32), (clip_tri.shape[0], 3, 3)))
+        fan_bary = fan_bary.reshape(-1, 3, 3)
+        fan = jnp.maximum(prim - ntri, 0)
+        cb = jnp.take_along_axis(fan_bary[fan], perm[..., None], axis=1)  # setup order
+        bary = jnp.where((prim >= ntri)[:, None], jnp.einsum("pk,pkv->pv", b, cb.astype(jnp.float64)), bary)
     shape = (height, width)
     return Fragments(
         tri=jnp.where(mask, tri, -1).reshape(shape),
