@@ -235,6 +235,29 @@ def cmd_landscape(args) -> int:
     return 0
 
 
+def cmd_fit_dataset(args) -> int:
+    import json
+
+    from .dataset import fit_dataset
+
+    names = [n.strip() for n in args.fit.split(",") if n.strip()] if args.fit else None
+    if args.json and not os.path.isdir(os.path.dirname(os.path.abspath(args.json))):
+        raise InputError(f"--json {args.json}: expected a path in an existing folder")
+    res = fit_dataset(args.dataset, fit=names, solver=args.solver, target=args.target)
+    print(f"{'sample':14s} {'model':9s} {'interp':8s} {'steps':>5s} {'loss':>10s}  ok  max |fitted - true|")
+    for s in res["samples"]:
+        err = max(float(np.max(np.abs(np.subtract(s["params"][k], s["true"][k])))) for k in s["params"] if s["true"][k] is not None)
+        print(f"{s['id']:14s} {s['model']:9s} {s['interp']:8s} {s['steps']:5d} {s['loss']:10.3g}  {'yes' if s['success'] else 'NO ':3s} {err:.4g}")
+    ok = sum(s["success"] for s in res["samples"])
+    print(f"{ok}/{len(res['samples'])} converged on {res['devices']} device(s) in {res['seconds']:.1f} s")
+    if args.json:
+        with open(args.json + ".tmp", "w") as fh:
+            json.dump(res, fh, indent=2, sort_keys=True)
+        os.replace(args.json + ".tmp", args.json)
+        print(args.json)
+    return 0 if ok == len(res["samples"]) else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="difflight", description="Differentiable, GL-exact lighting models in JAX.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -273,6 +296,13 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--true", help="the true value(s), marked on the plot")
     g.add_argument("-o", "--output", default="landscape-out", help="output folder")
     g.set_defaults(func=cmd_landscape)
+    ds = sub.add_parser("fit-dataset", help="fit every sample of a data_gen dataset, batched over the JAX devices")
+    ds.add_argument("dataset", help="a folder written by python -m data_gen.make")
+    ds.add_argument("--fit", help="parameters to fit (default: the model's material parameters)")
+    ds.add_argument("--solver", default="lm", help="lm | gauss-newton | dogleg | bfgs")
+    ds.add_argument("--target", default="target_gl", choices=("target_gl", "target_difflight"))
+    ds.add_argument("--json", help="write the per-sample results here")
+    ds.set_defaults(func=cmd_fit_dataset)
     return p
 
 

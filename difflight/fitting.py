@@ -104,8 +104,7 @@ def _residual_fn(cfg, names, fixed: Fixed, base, target, mask):
     return residual
 
 
-@functools.partial(eqx.filter_jit)
-def _solve(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask, u0):
+def _solve_one(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask, u0):
     residual = _residual_fn(cfg, names, fixed, base, target, mask)
     s = _solver(solver, rtol, atol)
     if solver == "bfgs":
@@ -116,6 +115,17 @@ def _solve(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask,
     natural = {n: _from_u(n, sol.value[n]) for n in names}
     r = residual(sol.value)
     return natural, sol.result, sol.stats["num_steps"], r
+
+
+_solve = eqx.filter_jit(_solve_one)
+
+
+@functools.partial(eqx.filter_jit)
+def solve_batch(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask, u0):
+    """`_solve_one` vmapped over (base, target, mask, u0): one compiled solve for many targets
+    that share the geometry (``fixed``). Sharded inputs give a sharded (data-parallel) solve."""
+    one = functools.partial(_solve_one, cfg, names, solver, max_steps, rtol, atol, fixed)
+    return jax.vmap(one)(base, target, mask, u0)
 
 
 @functools.partial(eqx.filter_jit)

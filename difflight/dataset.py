@@ -1,0 +1,125 @@
+"""Fitting a whole dataset (``data_gen``'s layout) in batches, over the JAX devices present.
+
+Samples that share a mesh, size, camera, model, interpolation and light kind form a group: the
+group is rasterized once and all its targets are fitted by one compiled, ``vmap``-ed solve
+(`difflight.fitting.solve_batch`). The batch axis is sharded over the devices present
+(``jax.sharding``), so on a machine with several devices (or several CPU devices through
+``XLA_FLAGS=--xla_force_host_platform_device_count=N``) each device fits its share. On several
+hosts, call ``jax.distributed.initialize()`` first in each process; ``jax.devices()`` then
+lists every host's devices and the same code shards over all of them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from .errors import InputError
+from .fitting import BOUNDS, _check_names, _target_and_mask, _to_u, solve_batch
+from .image import read_png
+from .pipeline import fixed_of, params_of
+from .scene import Material, load_scene
+
+DEFAULT_FIT = {"lambert": ["color"], "phong": ["color", "shininess"], "blinn": ["color", "shininess"],
+               "toon": ["color"], "minnaert": ["color", "k"]}
+
+
+def _load_manifest(root: str) -> dict:
+    path = os.path.join(root, "manifest.json")
+    if not os.path.isfile(path):
+        raise InputError(f"dataset {root}: expected a folder with manifest.json (python -m data_gen.make), got none")
+    try:
+        with open(path) as fh:
+            doc = json.load(fh)
+        samples = doc["samples"]
+    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise InputError(f"dataset {root}: expected a data_gen manifest.json, got {exc}") from None
+    if not samples:
+        raise InputError(f"dataset {root}: expected at least one sample, got none")
+    return doc
+
+
+def _start(scene, names):
+    """The sample's scene with the fitted parameters at the lecture's defaults."""
+    d = Material(model=scene.material.model, interp=scene.material.interp)
+    kw = {n: getattr(d, n) for n in names if n in ("color", "ambient", "shininess", "k", "toon_levels")}
+    s = scene.with_overrides(**kw)
+    if "light_direction" in names:
+        s = dataclasses.replace(s, light=dataclasses.replace(s.light, direction=(2.0, -1.0, -1.0)))
+    if "light_position" in names:
+        s = dataclasses.replace(s, light=dataclasses.replace(s.light, position=(2.0, 2.0, 2.0)))
+    return s
+
+
+def _group_key(scene, names):
+    return (scene.material.model, scene.material.interp, scene.light.kind, tuple(names), json.dumps(scene.mesh_spec, sort_keys=True),
+            scene.size, scene.camera, scene.translate, scene.rotate_deg, scene.scale, scene.background)
+
+
+def fit_dataset(root: str, fit: list[str] | None = None, solver: str = "lm", max_steps: int = 256,
+                rtol: float = 1e-5, atol: float = 1e-7, target: str = "target_gl", devices=None) -> dict:
+    """Fit every sample of a dataset; returns {"samples": [...], "devices": n, "seconds": t}.
+
+    fit: the parameters to fit (default: the model's material parameters, `DEFAULT_FIT`).
+    Each sample starts from the lecture's defaults for what is fitted; the rest (light,
+    geometry) is the sample's own. Per sample: id, model, interp, params, true, loss, steps,
+    success.
+    """
+    t0 = time.perf_counter()
+    doc = _load_manifest(root)
+    devices = list(devices if devices is not None else jax.devices())
+    groups: dict = {}
+    for entry in doc["samples"]:
+        true = load_scene(os.path.join(root, entry["scene"]))
+        names = _check_names(true, fit or DEFAULT_FIT[true.material.model])
+        groups.setdefault(_group_key(true, names), []).append((entry, true, names))
+    mesh = Mesh(np.array(devices), ("batch",))
+    shard = NamedSharding(mesh, PartitionSpec("batch"))
+    out = []
+    for members in groups.values():
+        entries, trues, names = [m[0] for m in members], [m[1] for m in members], members[0][2]
+        starts = [_start(t, names) for t in trues]
+        first = starts[0]
+        fixed = fixed_of(first)
+        cfg = (first.material.model, first.material.interp, first.light.kind)
+        bases, tgts, masks, u0s = [], [], [], []
+        for e, s in zip(entries, starts):
+            tf, m = _target_and_mask(s, read_png(os.path.join(root, e[target])), None)
+            base = params_of(s)
+            bases.append(base)
+            tgts.append(tf)
+            masks.append(m.astype(np.float32))
+            u0s.append({n: _to_u(n, base[n]) for n in names})
+        n = len(entries)
+        pad = (-n) % len(devices)  # the batch axis must split evenly over the devices
+        idx = list(range(n)) + [n - 1] * pad
+
+        def stack(items):
+            return jax.tree_util.tree_map(lambda *xs: jax.device_put(jnp.stack([xs[i] for i in idx]), shard), *items)
+
+        natural, result, steps, r = solve_batch(cfg, tuple(names), solver, max_steps, rtol, atol, fixed,
+                                                stack(bases), stack(tgts), stack(masks), stack(u0s))
+        natural, steps, r = jax.device_get((natural, steps, r))
+        ok = np.asarray(result == optx.RESULTS.successful)
+        for k, (e, t) in enumerate(zip(entries, trues)):
+            nobs = float(masks[k].sum()) * 3
+            rss = float(np.sum(r[k][: tgts[k].size] ** 2))
+            out.append({
+                "id": e["id"], "model": cfg[0], "interp": cfg[1], "light": cfg[2],
+                "params": {nm: np.asarray(natural[nm][k]).tolist() for nm in names},
+                "true": {nm: e["params"].get(nm) for nm in names},
+                "loss": rss / nobs, "steps": int(steps[k]), "success": bool(ok[k]),
+            })
+    out.sort(key=lambda x: x["id"])
+    return {"samples": out, "devices": len(devices), "seconds": time.perf_counter() - t0, "root": os.path.basename(os.path.abspath(root))}
+
+
+__all__ = ["DEFAULT_FIT", "fit_dataset", "BOUNDS"]
