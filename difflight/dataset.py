@@ -107,8 +107,13 @@ def fit_dataset(root: str, fit: list[str] | None = None, solver: str = "lm", max
 
         natural, result, steps, r = solve_batch(cfg, tuple(names), solver, max_steps, rtol, atol, fixed,
                                                 stack(bases), stack(tgts), stack(masks), stack(u0s))
-        natural, steps, r = jax.device_get((natural, steps, r))
-        ok = np.asarray(result == optx.RESULTS.successful)
+        ok = result == optx.RESULTS.successful
+        if jax.process_count() > 1:  # several hosts: gather every host's shards (untested here: one host)
+            from jax.experimental import multihost_utils
+
+            natural, steps, r, ok = multihost_utils.process_allgather((natural, steps, r, ok), tiled=True)
+        natural, steps, r, ok = jax.device_get((natural, steps, r, ok))
+        ok = np.asarray(ok)
         for k, (e, t) in enumerate(zip(entries, trues)):
             nobs = float(masks[k].sum()) * 3
             rss = float(np.sum(r[k][: tgts[k].size] ** 2))
