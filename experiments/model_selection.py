@@ -22,7 +22,7 @@ import numpy as np
 import difflight as dl
 from difflight.dataset import DEFAULT_FIT
 
-from .common import out_path
+from .common import out_path, pyplot
 
 
 def main(argv=None) -> int:
@@ -60,6 +60,21 @@ def main(argv=None) -> int:
         for i, m in enumerate(models):
             print(f"| {m} | " + " | ".join(str(x) for x in conf[i]) + " |")
         print(f"\nchosen correctly: {np.trace(conf)}/{conf.sum()} ({np.trace(conf) / conf.sum():.0%})")
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.4))
+    for a, (title, conf) in zip(axes, (("by lowest loss", by_loss), ("by lowest BIC", by_bic))):
+        a.imshow(conf, cmap="Blues")
+        for (r, c), v in np.ndenumerate(conf):
+            a.text(c, r, str(v), ha="center", va="center")
+        a.set_xticks(range(len(models)), models, rotation=30)
+        a.set_yticks(range(len(models)), models)
+        a.set_xlabel("chosen")
+        a.set_ylabel("true")
+        a.set_title(f"{title}: {np.trace(conf)}/{conf.sum()} right")
+    fig.tight_layout()
+    path = out_path("model_selection", "confusion.png")
+    fig.savefig(path, dpi=110)
+    print(path)
     return 0
 
 
