@@ -65,7 +65,7 @@ def main(argv=None) -> int:
     for a, (title, conf) in zip(axes, (("by lowest loss", by_loss), ("by lowest BIC", by_bic))):
         a.imshow(conf, cmap="Blues")
         for (r, c), v in np.ndenumerate(conf):
-            a.text(c, r, str(v), ha="center", va="center")
+            a.text(c, r, str(v), ha="center", va="center", color="white" if v > conf.max() / 2 else "black")
         a.set_xticks(range(len(models)), models, rotation=30)
         a.set_yticks(range(len(models)), models)
         a.set_xlabel("chosen")
