@@ -14,7 +14,6 @@ import functools
 
 import numpy as np
 
-from .errors import InputError
 from .glsl import program_sources, uniforms
 from .scene import Scene
 

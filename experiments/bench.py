@@ -26,7 +26,7 @@ import numpy as np
 
 import difflight as dl
 from difflight import fitting as fit_mod
-from difflight import pipeline, reference
+from difflight import reference
 
 SIZES = (128, 256, 512, 1024)
 COUNTS = (1_000, 10_000, 100_000, 1_000_000)

@@ -27,3 +27,12 @@ def pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def save_figure(fig, *parts: str) -> str:
+    """Lay out, save under experiments/out/ at 110 dpi, print the path, and return it."""
+    fig.tight_layout()
+    path = out_path(*parts)
+    fig.savefig(path, dpi=110)
+    print(path)
+    return path

@@ -20,7 +20,7 @@ import numpy as np
 
 from difflight.dataset import fit_dataset
 
-from .common import out_path, pyplot
+from .common import out_path, pyplot, save_figure
 
 
 def main(argv=None) -> int:
@@ -56,10 +56,7 @@ def main(argv=None) -> int:
     a.boxplot([c for _, c in plot], tick_labels=[n for n, _ in plot])
     a.set_ylabel("colour error, worst channel (1/255)")
     a.set_title(f"recovery over a data_gen dataset ({len(res['samples'])} samples, noise {args.noise:g})")
-    fig.tight_layout()
-    path = out_path("dataset_recovery", "recovery.png")
-    fig.savefig(path, dpi=110)
-    print(path)
+    save_figure(fig, "dataset_recovery", "recovery.png")
     return 0
 
 

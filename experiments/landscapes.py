@@ -15,7 +15,7 @@ import numpy as np
 import difflight as dl
 from difflight import landscape as ls
 
-from .common import out_path, pyplot, torus
+from .common import pyplot, save_figure, torus
 
 TRUE = 30.0
 CONFIGS = [("phong", "phong"), ("blinn", "phong"), ("phong", "gouraud"), ("blinn", "gouraud")]
@@ -46,10 +46,7 @@ def main() -> int:
     a2.set_xlabel("shininess")
     a1.legend()
     a1.set_title("torus (ex11_02), target at shininess 30")
-    fig.tight_layout()
-    path = out_path("landscapes", "shininess.png")
-    fig.savefig(path, dpi=110)
-    print(path)
+    save_figure(fig, "landscapes", "shininess.png")
     return 0
 
 

@@ -22,7 +22,7 @@ import numpy as np
 import difflight as dl
 from difflight.dataset import DEFAULT_FIT
 
-from .common import out_path, pyplot
+from .common import out_path, pyplot, save_figure
 
 
 def main(argv=None) -> int:
@@ -71,10 +71,7 @@ def main(argv=None) -> int:
         a.set_xlabel("chosen")
         a.set_ylabel("true")
         a.set_title(f"{title}: {np.trace(conf)}/{conf.sum()} right")
-    fig.tight_layout()
-    path = out_path("model_selection", "confusion.png")
-    fig.savefig(path, dpi=110)
-    print(path)
+    save_figure(fig, "model_selection", "confusion.png")
     return 0
 
 

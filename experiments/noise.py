@@ -16,7 +16,7 @@ import numpy as np
 
 import difflight as dl
 
-from .common import out_path, pyplot
+from .common import pyplot, save_figure
 from .recovery import noisy_target, true_and_start
 
 SIGMAS = (0.0, 1 / 255, 2 / 255, 4 / 255, 8 / 255, 16 / 255)
@@ -52,10 +52,7 @@ def main(argv=None) -> int:
         a.set_xlabel("noise sigma (1/255)")
         a.set_title(title)
         a.legend()
-    fig.tight_layout()
-    path = out_path("noise.png")
-    fig.savefig(path, dpi=110)
-    print(path)
+    save_figure(fig, "noise.png")
     return 0
 
 
