@@ -9,6 +9,7 @@ is one pure function, ``shade``, that ``jax.jit``, ``jax.grad`` and ``jax.vmap``
 from __future__ import annotations
 
 import functools
+import warnings
 from typing import Callable, NamedTuple
 
 import jax
@@ -71,6 +72,9 @@ def _surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, nf
 def fixed_of(scene: Scene, frags: raster.Fragments | None = None) -> Fixed:
     """Rasterize once and precompute the per-pixel geometry of the scene's interpolation model."""
     frags = rasterize_scene(scene) if frags is None else frags
+    if not bool(jnp.any(frags.mask)):
+        warnings.warn(f"{scene.source}: nothing visible: the mesh covers no pixel "
+                      "(check camera.eye, camera.target, camera.near/far and the mesh transform)", UserWarning, stacklevel=3)
     m = scene.mesh
     surf = _surface(scene.material.interp, jnp.asarray(m.vertices), jnp.asarray(m.normals), jnp.asarray(m.face_normals),
                     jnp.asarray(m.faces), jnp.asarray(scene.mv_matrix), jnp.asarray(scene.normal_matrix), frags,

@@ -261,3 +261,23 @@ def test_new_material_values_same_shape_no_recompile(compiles):
     n1 = compiles["n"]
     dl.render(s.with_overrides(color=(0.5, 0.5, 0.1), shininess=7.0))
     assert compiles["n"] == n1, f"new material values at the same shape compiled {compiles['n'] - n1} programs"
+
+
+def test_nothing_visible_is_a_warning_not_a_crash(tmp_path, capsys):
+    """A camera looking away from the mesh: a one-line warning, the background image, exit 0."""
+    import dataclasses as dc
+
+    from difflight.cli import main
+
+    scene = dl.preset("ex11_02").with_overrides(size=(24, 16), background=(0.2, 0.3, 0.4))
+    away = dc.replace(scene, camera=dc.replace(scene.camera, target=(0.0, 0.0, 10.0)))
+    with pytest.warns(UserWarning, match="nothing visible"):
+        img = dl.render(away)
+    np.testing.assert_allclose(img, np.broadcast_to(np.float32([0.2, 0.3, 0.4]), img.shape))
+    f = tmp_path / "s.toml"
+    f.write_text('size = [24, 16]\n[mesh]\nbuiltin = "torus"\n[camera]\neye = [0.0, 0.0, 3.0]\ntarget = [0.0, 0.0, 10.0]\n')
+    out = tmp_path / "o.png"
+    assert main(["render", str(f), "-o", str(out)]) == 0
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and err[0].startswith("difflight: warning:") and "nothing visible" in err[0]
+    assert out.exists()
