@@ -25,6 +25,7 @@ import numpy as np
 
 from .image import to_unorm8, write_png
 from .mesh import builtin
+from .interpolate import INTERPS
 from .reflect import MODELS
 from .pipeline import render_rgba
 from .scene import Camera, Light, Material, Scene
@@ -105,7 +106,6 @@ def write_pair(out_dir: str, ours: np.ndarray, ref: np.ndarray) -> list[str]:
 
 MESHES = ("teapot", "torus", "sphere")
 SIZES = ((64, 64), (256, 256), (320, 200))
-INTERPOLATIONS = ("gouraud", "phong", "flat")
 LIGHTS = ("directional", "point")
 
 # name -> (camera, light override or None); the lights are in world space.
@@ -140,7 +140,7 @@ def matrix(quick: bool = False) -> list[Case]:
             if quick and ci != mi % len(CAMERAS):
                 continue
             size = SIZES[(mi + ci) % len(SIZES)]
-            for light_kind, model, interp in itertools.product(LIGHTS, MODELS, INTERPOLATIONS):
+            for light_kind, model, interp in itertools.product(LIGHTS, MODELS, INTERPS):
                 base = light_override or Light()
                 light = dataclasses.replace(base, kind=light_kind)
                 scene = Scene(

@@ -213,14 +213,13 @@ class Prims(NamedTuple):
     Index p < T is triangle p drawn unclipped (valid only if it needed no clipping); index
     T + 7 s + j is fan triangle j of the s-th clipped triangle. Two vertex orders: the
     counter-clockwise one for coverage (X, Y), and the driver's setup order for the planes of
-    depth and attributes (xs, ys, zs, oow), with ``perm`` mapping setup corner -> prim corner.
+    depth and attributes (xs, ys, oow, zplane), with ``perm`` mapping setup corner -> prim corner.
     """
 
     X: jax.Array  # (P, 3) int64 snapped window x (1/256 px), counter-clockwise
     Y: jax.Array  # (P, 3) int64
     xs: jax.Array  # (P, 3) float32 window x, setup order
     ys: jax.Array  # (P, 3) float32 window y
-    zs: jax.Array  # (P, 3) float32 window z
     oow: jax.Array  # (P, 3) float32 1 / clip w
     perm: jax.Array  # (P, 3) int32 setup corner -> prim corner
     zplane: jax.Array  # (P, 3) float32 the depth plane (z0, dzdx, dzdy) as llvmpipe sets it up
@@ -270,7 +269,7 @@ def _setup(pos, new_vertex, valid, width, height):
     valid = valid & (area != 0) & (i1 >= i0) & (j1 >= j0) & jnp.all(w > 0, axis=1)
     bbox = jnp.stack([i0, i1, j0, j1], axis=1).astype(jnp.int32)
     zplane = jnp.stack(plane_coefficients(xs, ys, zs), axis=-1)
-    return Prims(X, Y, xs, ys, zs, oow, perm, zplane, bbox, valid)
+    return Prims(X, Y, xs, ys, oow, perm, zplane, bbox, valid)
 
 
 @functools.partial(jax.jit, static_argnames=("width", "height"))

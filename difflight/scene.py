@@ -49,10 +49,10 @@ import numpy as np
 
 from . import camera as cam
 from .errors import InputError
+from .interpolate import INTERPS
 from .mesh import BUILTINS, Mesh, builtin, load_mesh
+from .reflect import MODELS
 
-MODELS = ("lambert", "phong", "blinn", "toon", "minnaert")
-INTERPS = ("gouraud", "phong", "flat")
 LIGHT_KINDS = ("directional", "point")
 PRESETS = ("ex11_01", "ex11_02")
 MAX_SIZE = 8192
