@@ -65,7 +65,7 @@ def _group_key(scene, names):
 
 
 def fit_dataset(root: str, fit: list[str] | None = None, solver: str = "lm", max_steps: int = 256,
-                rtol: float = 1e-5, atol: float = 1e-7, target: str = "target_gl", devices=None) -> dict:
+                rtol: float = 1e-4, atol: float = 1e-6, target: str = "target_gl", devices=None) -> dict:
     """Fit every sample of a dataset; returns {"samples": [...], "devices": n, "seconds": t}.
 
     fit: the parameters to fit (default: the model's material parameters, `DEFAULT_FIT`).

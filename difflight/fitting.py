@@ -28,7 +28,7 @@ import optimistix as optx
 
 from .errors import InputError
 from .image import read_png
-from .pipeline import PARAM_NAMES, Fixed, fixed_of, params_of, shade
+from .pipeline import PARAM_NAMES, Fixed, _shade, fixed_of, params_of, shade
 from .scene import Scene
 
 FITTABLE = ("color", "ambient", "shininess", "k", "toon_levels", "light_direction", "light_position")
@@ -117,7 +117,12 @@ def _solve_one(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, m
     return natural, sol.result, sol.stats["num_steps"], r
 
 
-_solve = eqx.filter_jit(_solve_one)
+@functools.partial(eqx.filter_jit)
+def _solve(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask, u0):
+    """One fit, and the Jacobian of its residuals at the solution (for the standard errors),
+    in one compiled function."""
+    natural, result, steps, r = _solve_one(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask, u0)
+    return natural, result, steps, r, _jacobian_at(cfg, names, fixed, base, target, mask, natural)
 
 
 @functools.partial(eqx.filter_jit)
@@ -128,8 +133,8 @@ def solve_batch(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, 
     return jax.vmap(one)(base, target, mask, u0)
 
 
-@functools.partial(eqx.filter_jit)
-def _jacobian(cfg, names, fixed, base, target, mask, natural):
+def _jacobian_at(cfg, names, fixed, base, target, mask, natural):
+    """(n_residuals, n_parameters) Jacobian of the image residuals in the natural parameters."""
     model, interp, light = cfg
 
     def residual(theta):
@@ -271,7 +276,7 @@ def _spread(name, x0, rng):
 
 
 def fit(scene: Scene, target, fit=("color", "shininess"), solver: str = "lm", mask=None, starts: int = 1,
-        max_steps: int = 256, rtol: float = 1e-5, atol: float = 1e-7, seed: int = 0, progress: bool = True) -> FitResult:
+        max_steps: int = 256, rtol: float = 1e-4, atol: float = 1e-6, seed: int = 0, progress: bool = True) -> FitResult:
     """Fit material and light parameters of ``scene`` to ``target``.
 
     target: (H, W, 3) uint8 or float image in [0, 1] (or a PNG path); an RGBA one uses alpha > 0
@@ -303,17 +308,17 @@ def fit(scene: Scene, target, fit=("color", "shininess"), solver: str = "lm", ma
         it = tqdm(inits, desc="fit starts", unit="start", leave=False)
     for init in it:
         u0 = {n: _to_u(n, jnp.asarray(v, jnp.float32)) for n, v in init.items()}
-        natural, result, steps, r = _solve(cfg, names, solver, max_steps, rtol, atol, fixed, base, tj, mj, u0)
+        natural, result, steps, r, jac = _solve(cfg, names, solver, max_steps, rtol, atol, fixed, base, tj, mj, u0)
         rss = float(jnp.sum(r[: tf.size] ** 2))
         if best is None or rss < best[0]:
-            best = (rss, init, natural, result, int(steps))
-    rss, init, natural, result, steps = best
+            best = (rss, init, natural, result, int(steps), jac)
+    rss, init, natural, result, steps, jac = best
     n_obs = int(m.sum()) * 3
-    jac = np.asarray(_jacobian(cfg, names, fixed, base, tj, mj, natural), np.float64)
+    jac = np.asarray(jac, np.float64)
     stderr = _standard_errors(names, natural, jac, rss, n_obs)
     success = bool(result == optx.RESULTS.successful)
     params = {n: np.asarray(v) for n, v in natural.items()}
-    image = np.asarray(shade(*cfg, fixed, {**base, **{n: jnp.asarray(v) for n, v in params.items()}}))
+    image = np.asarray(_shade(*cfg, fixed, {**base, **{n: jnp.asarray(v) for n, v in params.items()}}))
     return FitResult(
         params=params, initial={n: np.asarray(v) for n, v in init.items()}, stderr=stderr,
         loss=rss / n_obs, steps=steps, success=success,

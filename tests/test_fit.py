@@ -212,3 +212,14 @@ def test_cli_fit_bad_input_exit_2_one_line(phong_scene, tmp_path, capsys, bad):
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("difflight: error:") and "Traceback" not in err
     assert not (tmp_path / "f.png").exists()
+
+
+def test_fit_at_256_terminates_and_recovers():
+    """At 256x256 the solver's termination test must still be reachable in float32 (it once ran
+    to the step limit with rtol 1e-5 there, though already at the answer)."""
+    scene = dl.preset("ex11_02").with_overrides(size=(256, 256), model="phong", interp="phong")
+    target = dl.to_unorm8(dl.render_rgba(scene.with_overrides(shininess=45.0, color=(0.3, 0.6, 0.4))))
+    res = F.fit(scene, target, fit=["color", "shininess"])
+    assert res.success and res.steps < 50, (res.steps, res.message)
+    assert abs(float(res.params["shininess"]) - 45.0) < 0.9
+    np.testing.assert_allclose(res.params["color"], [0.3, 0.6, 0.4], atol=2 / 255)
