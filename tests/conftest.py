@@ -4,6 +4,11 @@ machine without it, and fail where DIFFLIGHT_REQUIRE_GL=1 (set by .ci/run)."""
 import os
 
 import pytest
+from hypothesis import settings
+
+# The same examples on every run: a property test that passes in one CI run passes in the next.
+settings.register_profile("difflight", derandomize=True, deadline=None, print_blob=True)
+settings.load_profile("difflight")
 
 
 @pytest.fixture(scope="session")
