@@ -23,7 +23,7 @@ import optimistix as optx
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .errors import InputError
-from .fitting import BOUNDS, _check_names, _target_and_mask, _to_u, solve_batch
+from .fitting import _check_names, _target_and_mask, _to_u, solve_batch
 from .image import read_png
 from .pipeline import fixed_of, params_of
 from .scene import Material, load_scene
@@ -127,4 +127,4 @@ def fit_dataset(root: str, fit: list[str] | None = None, solver: str = "lm", max
     return {"samples": out, "devices": len(devices), "seconds": time.perf_counter() - t0, "root": os.path.basename(os.path.abspath(root))}
 
 
-__all__ = ["DEFAULT_FIT", "fit_dataset", "BOUNDS"]
+__all__ = ["DEFAULT_FIT", "fit_dataset"]

@@ -28,7 +28,7 @@ import optimistix as optx
 
 from .errors import InputError
 from .image import read_png
-from .pipeline import PARAM_NAMES, Fixed, _shade, fixed_of, params_of, shade
+from .pipeline import Fixed, _shade, fixed_of, params_of, shade
 from .scene import Scene
 
 FITTABLE = ("color", "ambient", "shininess", "k", "toon_levels", "light_direction", "light_position")
@@ -327,4 +327,4 @@ def fit(scene: Scene, target, fit=("color", "shininess"), solver: str = "lm", ma
     )
 
 
-__all__ = ["FITTABLE", "FitResult", "PARAM_NAMES", "SOLVERS", "fit", "used_parameters"]
+__all__ = ["FITTABLE", "FitResult", "SOLVERS", "fit", "used_parameters"]

@@ -36,3 +36,14 @@ def save_figure(fig, *parts: str) -> str:
     fig.savefig(path, dpi=110)
     print(path)
     return path
+
+
+def make_dataset(name: str, *flags: str) -> str:
+    """Write a `data_gen` dataset to experiments/out/NAME/dataset (replacing one there); its path."""
+    from data_gen.make import main as make
+
+    root = os.path.join(OUT, name, "dataset")
+    os.makedirs(os.path.dirname(root), exist_ok=True)
+    if make(["--out", root, "--quiet", "--force", *flags]) != 0:
+        raise SystemExit(f"data_gen.make failed for {root}")
+    return root

@@ -12,15 +12,12 @@ from __future__ import annotations
 import argparse
 import collections
 import json
-import os
-import subprocess
-import sys
 
 import numpy as np
 
 from difflight.dataset import fit_dataset
 
-from .common import out_path, pyplot, save_figure
+from .common import make_dataset, out_path, pyplot, save_figure
 
 
 def main(argv=None) -> int:
@@ -28,9 +25,7 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, default=40)
     ap.add_argument("--noise", type=float, default=0.0)
     args = ap.parse_args(argv)
-    root = os.path.dirname(out_path("dataset_recovery", "dataset", "x"))
-    subprocess.run([sys.executable, "-m", "data_gen.make", "--out", root, "--n", str(args.n), "--noise", str(args.noise),
-                    "--quiet", "--force"], check=True)
+    root = make_dataset("dataset_recovery", "--n", str(args.n), "--noise", str(args.noise))
     res = fit_dataset(root)
     with open(out_path("dataset_recovery", "results.json"), "w") as fh:
         json.dump(res, fh, indent=2, sort_keys=True)

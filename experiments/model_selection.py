@@ -13,16 +13,15 @@ model -> chosen model) and the share chosen correctly.
 from __future__ import annotations
 
 import argparse
+import json
 import os
-import subprocess
-import sys
 
 import numpy as np
 
 import difflight as dl
 from difflight.dataset import DEFAULT_FIT
 
-from .common import out_path, pyplot, save_figure
+from .common import make_dataset, pyplot, save_figure
 
 
 def main(argv=None) -> int:
@@ -30,12 +29,10 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, default=15)
     ap.add_argument("--interp", default="phong")
     args = ap.parse_args(argv)
-    root = out_path("model_selection", "dataset", "x")[:-2]
-    subprocess.run([sys.executable, "-m", "data_gen.make", "--out", root, "--n", str(args.n), "--interps", args.interp,
-                    "--noise", str(2 / 255), "--seed", "11", "--quiet", "--force"], check=True)
-    import json
-
-    manifest = json.load(open(os.path.join(root, "manifest.json")))
+    root = make_dataset("model_selection", "--n", str(args.n), "--interps", args.interp, "--noise", str(2 / 255),
+                        "--seed", "11")
+    with open(os.path.join(root, "manifest.json")) as fh:
+        manifest = json.load(fh)
     models = list(dl.MODELS)
     by_loss = np.zeros((len(models), len(models)), int)
     by_bic = np.zeros((len(models), len(models)), int)
