@@ -35,7 +35,7 @@ class PixelSetup(NamedTuple):
     """What interpolating a varying needs, computed once per scene.
 
     The covered pixels are compacted into a list of N fragments (N = the covered count rounded
-    up to a power of two, so that shapes, and compiled programs, change rarely); all per-pixel
+    up to m 2^k, m in 4..8, so that shapes, and compiled programs, change rarely); all per-pixel
     work runs on that list. Per fragment: valid (N,) bool; pix (N,) int32 the GL-order linear
     pixel index (H W for padding); prim (N,) the primitive drawn there; i, j (N,) int32 pixel
     indices; inv_w (N,) ``1 / plane(1/w)``, shared by every varying. Per primitive (P = T
@@ -59,9 +59,11 @@ class PixelSetup(NamedTuple):
 
 
 def fragment_count(frags: Fragments) -> int:
-    """The fragment list's length for these fragments: the covered count as a power of two (>= 64)."""
+    """The fragment list's length for these fragments: the covered count rounded up to m 2^k,
+    m in 4..8 (at most 25% padding; few distinct shapes, so few compiled programs), >= 64."""
     n = int(jnp.sum(frags.mask))
-    return max(64, 1 << max(0, (n - 1).bit_length()))
+    k = max(0, n.bit_length() - 3)
+    return max(64, -(-n >> k) << k)
 
 
 def pixel_setup(frags: Fragments, nfrag: int) -> PixelSetup:
@@ -72,8 +74,8 @@ def pixel_setup(frags: Fragments, nfrag: int) -> PixelSetup:
     safe = jnp.where(valid, pix, 0)
     j, i = (safe // w).astype(jnp.int32), (safe % w).astype(jnp.int32)
     prim = frags.prim.reshape(-1)[safe]
-    wcoef = plane_coefficients(pr.xs, pr.ys, pr.oow)  # per primitive
-    q = plane_eval(tuple(c[prim] for c in wcoef), i, j)
+    wcoef = jnp.stack(plane_coefficients(pr.xs, pr.ys, pr.oow))[:, prim]  # per primitive, gathered once
+    q = plane_eval(tuple(wcoef), i, j)
     inv_w = jnp.float32(1.0) / jnp.where(valid, q, 1.0)
     return PixelSetup(valid, pix.astype(jnp.int32), prim, i, j, inv_w, pr.xs, pr.ys, pr.oow, pr.perm, frags.recipe,
                       frags.clip_tri)
@@ -99,8 +101,8 @@ def interpolate_corners(ps: PixelSetup, corner_attr, ntri: int):
     """
     vals = _prim_corner_values(ps, corner_attr, ntri)  # (P, 3, C)
     a_w = mul(jnp.swapaxes(vals, -1, -2), ps.oow[:, None, :])  # (P, C, 3)
-    coef = plane_coefficients(ps.xs[:, None, :], ps.ys[:, None, :], a_w)  # 3 x (P, C)
-    out = mul(plane_eval(tuple(c[ps.prim] for c in coef), ps.i[..., None], ps.j[..., None]), ps.inv_w[..., None])
+    coef = jnp.stack(plane_coefficients(ps.xs[:, None, :], ps.ys[:, None, :], a_w))[:, ps.prim]  # (3, N, C), one gather
+    out = mul(plane_eval(tuple(coef), ps.i[..., None], ps.j[..., None]), ps.inv_w[..., None])
     return jnp.where(ps.valid[..., None], out, 0.0)
 
 
@@ -154,12 +156,12 @@ def surface(interp: str, vertices, normals, face_normals, faces, mv, nmat, frags
     if interp == "gouraud":
         return Surface(frags.mask, zeros, zeros, zeros, n, v4[:, :3], normalize(-v4[:, :3]), faces, ps)
     if interp == "phong":
-        varyings = jnp.concatenate([n, v4], axis=1)  # vNormal, vVertex
+        varyings = jnp.concatenate([n, v4[:, :3]], axis=1)  # vNormal, vVertex.xyz (w is not used)
         vals = interpolate_corners(ps, lambda t: varyings[faces[t]], faces.shape[0])
     else:  # flat: every corner carries its face's normal (the reference draws unwelded vertices)
         _, fn = eye_space(vertices[:1].repeat(len(face_normals), 0), face_normals, mv, nmat)
         vals = interpolate_corners(ps, lambda t: jnp.concatenate(
-            [jnp.repeat(fn[t][..., None, :], 3, axis=-2), v4[faces[t]]], axis=-1), faces.shape[0])
+            [jnp.repeat(fn[t][..., None, :], 3, axis=-2), v4[faces[t]][..., :3]], axis=-1), faces.shape[0])
     normal = jnp.where(ps.valid[..., None], normalize(vals[..., :3]), 0.0)
     position = vals[..., 3:6]
     return Surface(frags.mask, normal, position, normalize(-position), n, v4[:, :3], normalize(-v4[:, :3]), faces, ps)

@@ -338,24 +338,26 @@ def _depth_key(z):
 
 
 @functools.partial(jax.jit, static_argnames=("area", "width", "height"), donate_argnames=("buf",))
-def _cover(buf, prims: Prims, order, idx, *, area: int, width: int, height: int):
-    """Depth-test the triangles ``idx`` (nchunks, n) into ``buf``.
+def _cover(buf, prims: Prims, order, idx, box, *, area: int, width: int, height: int):
+    """Depth-test the jobs ``idx`` (nchunks, n) into ``buf``.
 
-    Every triangle of the group has a sample box of at most ``area`` samples; sample k of a
-    box of width w is (i0 + k mod w, j0 + k div w).
+    A job is a primitive and a box of samples inside its bounding box, ``box`` (nchunks, n, 3):
+    the box's first pixel (i0, j0) and ``log2`` of its row pitch; sample k of the job is
+    (i0 + k mod pitch, j0 + k div pitch), ``area`` samples in all. Samples outside the
+    primitive's bounding box (the row padding, the rows past its last) are dropped.
     """
     k = jnp.arange(area, dtype=jnp.int32)[None, :]
 
-    def step(buf, ids):
+    def step(buf, job):
+        ids, bx = job
         ok = ids >= 0
         ids = jnp.where(ok, ids, 0)
         X, Y, bb = prims.X[ids], prims.Y[ids], prims.bbox[ids]
         ok = ok & prims.valid[ids]
-        bw = bb[:, 1:2] - bb[:, 0:1] + 1
-        bh = bb[:, 3:4] - bb[:, 2:3] + 1
-        pi = bb[:, 0:1] + k % bw  # (n, area)
-        pj = bb[:, 2:3] + k // bw
-        inside = ok[:, None] & (k < bw * bh)
+        shift = bx[:, 2:3]
+        pi = bx[:, 0:1] + (k & ((1 << shift) - 1))  # (n, area)
+        pj = bx[:, 1:2] + (k >> shift)
+        inside = ok[:, None] & (pi <= bb[:, 1:2]) & (pj <= bb[:, 3:4])
         px = pi.astype(jnp.int64) * ONE + HALF
         py = pj.astype(jnp.int64) * ONE + HALF
         Xb, Yb = X[:, None, :], Y[:, None, :]
@@ -370,7 +372,7 @@ def _cover(buf, prims: Prims, order, idx, *, area: int, width: int, height: int)
         pix = jnp.where(inside, pj * width + pi, width * height)
         return buf.at[pix.reshape(-1)].min(key.reshape(-1), mode="drop"), None
 
-    buf, _ = lax.scan(step, buf, idx)
+    buf, _ = lax.scan(step, buf, (idx, box))
     return buf
 
 
@@ -378,23 +380,32 @@ class Fragments(NamedTuple):
     """Per-pixel result of rasterization, rows in GL order (row 0 = bottom).
 
     tri: (H, W) int32 winning triangle index, -1 where nothing was drawn.
-    bary: (H, W, 3) float32 perspective-correct barycentrics of the triangle's three vertices.
-    depth: (H, W) float32 window-space depth z_w in [0, 1] (1 where nothing was drawn).
     mask: (H, W) bool coverage.
     prim: (H, W) int32 the primitive (a triangle, or one triangle of a clipped one's fan).
     prims, recipe, clip_tri: the primitive table, the clipping recipe and the original triangle
     of each clipped slot, which `difflight.interpolate` needs to interpolate varyings exactly
     as the driver does.
+
+    ``bary`` (H, W, 3) float32, the perspective-correct barycentrics of the triangle's three
+    vertices, and ``depth`` (H, W) float32, the window depth z_w (1 where nothing was drawn),
+    are computed on first use: shading does not need them (it interpolates with the driver's
+    planes, `difflight.interpolate`).
     """
 
     tri: jax.Array
-    bary: jax.Array
-    depth: jax.Array
     mask: jax.Array
     prim: jax.Array
     prims: Prims
     recipe: ClipRecipe
     clip_tri: jax.Array
+
+    @property
+    def bary(self) -> jax.Array:
+        return _bary_depth(self)[0]
+
+    @property
+    def depth(self) -> jax.Array:
+        return _bary_depth(self)[1]
 
 
 def _screen_weights(xs, ys, px, py):
@@ -409,15 +420,12 @@ def _screen_weights(xs, ys, px, py):
     return jnp.stack([e(1, 2) / area, e(2, 0) / area, e(0, 1) / area], -1)
 
 
-@functools.partial(jax.jit, static_argnames=("width", "height", "ntri"))
-def _resolve(buf, prims: Prims, recipe: ClipRecipe, clip_slot, clip_tri, *, width: int, height: int, ntri: int):
-    """Winning keys -> `Fragments` (GL row order)."""
-    mask = buf != _EMPTY
-    order = jnp.where(mask, buf & 0xFFFFFFFF, 0)
-    tri = (order // SUB_TRIS).astype(jnp.int32)
-    sub = (order % SUB_TRIS).astype(jnp.int32)
-    slot = clip_slot[tri]
-    prim = jnp.where(slot >= 0, ntri + slot * _FAN + sub, tri).astype(jnp.int32)
+@jax.jit
+def _bary_depth_jit(frags: Fragments):
+    mask, prims, recipe, clip_tri = frags.mask.reshape(-1), frags.prims, frags.recipe, frags.clip_tri
+    prim = frags.prim.reshape(-1)
+    height, width = frags.mask.shape
+    ntri = prims.xs.shape[0] - clip_tri.shape[0] * _FAN
     j, i = jnp.divmod(jnp.arange(width * height, dtype=jnp.int32), width)
     xs, ys, oow, perm, zp = (a[prim] for a in (prims.xs, prims.ys, prims.oow, prims.perm, prims.zplane))
     depth = plane_eval((zp[:, 0], zp[:, 1], zp[:, 2]), i, j)
@@ -434,14 +442,26 @@ def _resolve(buf, prims: Prims, recipe: ClipRecipe, clip_slot, clip_tri, *, widt
         cb = jnp.take_along_axis(fan_bary[fan], perm[..., None], axis=1)  # setup order
         bary = jnp.where((prim >= ntri)[:, None], jnp.einsum("pk,pkv->pv", b, cb.astype(jnp.float64)), bary)
     shape = (height, width)
-    return Fragments(
-        tri=jnp.where(mask, tri, -1).reshape(shape),
-        bary=jnp.where(mask[:, None], bary, 0.0).astype(jnp.float32).reshape(shape + (3,)),
-        depth=jnp.where(mask, depth, 1.0).astype(jnp.float32).reshape(shape),
-        mask=mask.reshape(shape),
-        prim=jnp.where(mask, prim, 0).reshape(shape),
-        prims=prims, recipe=recipe, clip_tri=clip_tri,
-    )
+    return (jnp.where(mask[:, None], bary, 0.0).astype(jnp.float32).reshape(shape + (3,)),
+            jnp.where(mask, depth, 1.0).astype(jnp.float32).reshape(shape))
+
+
+def _bary_depth(frags: Fragments):
+    with jax.enable_x64(True):
+        return _bary_depth_jit(frags)
+
+
+@functools.partial(jax.jit, static_argnames=("width", "height", "ntri"))
+def _resolve(buf, clip_slot, *, width: int, height: int, ntri: int):
+    """Winning keys -> (tri, mask, prim) per pixel (GL row order)."""
+    mask = buf != _EMPTY
+    order = jnp.where(mask, buf & 0xFFFFFFFF, 0)
+    tri = (order // SUB_TRIS).astype(jnp.int32)
+    sub = (order % SUB_TRIS).astype(jnp.int32)
+    slot = clip_slot[tri]
+    prim = jnp.where(slot >= 0, ntri + slot * _FAN + sub, tri).astype(jnp.int32)
+    shape = (height, width)
+    return jnp.where(mask, tri, -1).reshape(shape), mask.reshape(shape), jnp.where(mask, prim, 0).reshape(shape)
 
 
 # --- driver ---------------------------------------------------------------------------------
@@ -471,20 +491,65 @@ def _prepare(clip, faces, direct, cl_ids, cl_mask, *, width, height):
     return recipe, prims, order
 
 
-# Triangles are grouped by the area of their sample box, rounded up to a power of 4: few
-# kernels to compile, at most 4x the box's samples evaluated.
-_AREA_BASE = 4
+# Jobs: a primitive whose bounding box holds at most TILE x TILE samples is one job; a larger
+# one is cut into TILE x TILE tiles, and the tiles that no sample of the triangle can reach (by
+# the exact edge test at the tile's most inside corner) are dropped. A job's samples are laid
+# out in rows of a power-of-two pitch (no integer division per sample), and jobs are grouped by
+# that padded area, a power of two: few kernels to compile, at most 2x the box's samples.
+TILE = 8
 
 
-def _groups(bbox: np.ndarray, ids: np.ndarray):
-    """[(area, member ids)] for the valid primitives ``ids``."""
-    area = (bbox[ids, 1] - bbox[ids, 0] + 1).astype(np.int64) * (bbox[ids, 3] - bbox[ids, 2] + 1)
-    level = np.ceil(np.log(area) / np.log(_AREA_BASE) - 1e-9).astype(np.int64)
-    level = np.maximum(level, 0)
+def _shape_count(n: int) -> int:
+    """``n`` rounded up to a size m 2^k with m in 4..8: at most 25% padding, few distinct shapes."""
+    k = max(0, n.bit_length() - 3)
+    return max(1, -(-n >> k) << k)
+
+
+def _tiles(bbox: np.ndarray, X: np.ndarray, Y: np.ndarray, ids: np.ndarray):
+    """The TILE x TILE tiles of the primitives ``ids`` that the triangle may cover: (prim, box)."""
+    b = bbox[ids].astype(np.int64)
+    nx = (b[:, 1] - b[:, 0]) // TILE + 1
+    ny = (b[:, 3] - b[:, 2]) // TILE + 1
+    cnt = nx * ny
+    start = np.cumsum(cnt) - cnt
+    pid = np.repeat(ids, cnt)
+    k = np.arange(int(cnt.sum())) - np.repeat(start, cnt)
+    nxr, bb = np.repeat(nx, cnt), np.repeat(b, cnt, axis=0)
+    i0 = bb[:, 0] + (k % nxr) * TILE
+    j0 = bb[:, 2] + (k // nxr) * TILE
+    i1, j1 = np.minimum(i0 + TILE - 1, bb[:, 1]), np.minimum(j0 + TILE - 1, bb[:, 3])
+    Xp, Yp = X[pid].astype(np.int64), Y[pid].astype(np.int64)
+    keep = np.ones(len(pid), bool)
+    for a, c in ((1, 2), (2, 0), (0, 1)):
+        dx, dy = Xp[:, c] - Xp[:, a], Yp[:, c] - Yp[:, a]
+        sx = np.where(dy < 0, i1, i0) * ONE + HALF  # the corner where the edge function is largest
+        sy = np.where(dx > 0, j1, j0) * ONE + HALF
+        owns = (dy < 0) | ((dy == 0) & (dx > 0))
+        keep &= dx * (sy - Yp[:, a]) - dy * (sx - Xp[:, a]) + np.where(owns, 0, -1) >= 0
+    return pid[keep], np.stack([i0, i1, j0, j1], 1)[keep]
+
+
+def _jobs(bbox: np.ndarray, valid: np.ndarray, prims: "Prims"):
+    """[(area, prim ids (J,), boxes (J, 3) = i0, j0, log2 pitch)] for the valid primitives."""
+    ids = np.flatnonzero(valid).astype(np.int32)
+    b = bbox[ids].astype(np.int64)
+    big = (b[:, 1] - b[:, 0] + 1) * (b[:, 3] - b[:, 2] + 1) > TILE * TILE
+    pid, box = ids[~big], b[~big]
+    if big.any():
+        tp, tb = _tiles(bbox, np.asarray(prims.X), np.asarray(prims.Y), ids[big])
+        pid, box = np.concatenate([pid, tp]), np.concatenate([box, tb])
+    w, h = box[:, 1] - box[:, 0] + 1, box[:, 3] - box[:, 2] + 1
+    shift = np.ceil(np.log2(w) - 1e-9).astype(np.int64)
+    level = np.ceil(np.log2((h << shift)) - 1e-9).astype(np.int64)
     srt = np.argsort(level, kind="stable")
     levels, starts = np.unique(level[srt], return_index=True)
     ends = np.append(starts[1:], len(srt))
-    return [(int(_AREA_BASE ** lv), ids[srt[s:e]].astype(np.int32)) for lv, s, e in zip(levels, starts, ends)]
+    out = []
+    for lv, s, e in zip(levels, starts, ends):
+        sel = srt[s:e]
+        jb = np.stack([box[sel, 0], box[sel, 2], shift[sel]], 1).astype(np.int32)
+        out.append((1 << int(lv), pid[sel].astype(np.int32), jb))
+    return out
 
 
 # Peak memory of rasterizing and shading, measured (experiments/bench.py): about 300 bytes per
@@ -544,11 +609,15 @@ def rasterize(clip, faces, width: int, height: int) -> Fragments:
         recipe, prims, order = _prepare(clip_np, faces_np, ~culled & ~needs, padded, cl_mask, width=width, height=height)
         bbox, valid = jax.device_get((prims.bbox, prims.valid))
         buf = jax.device_put(np.full(width * height, _EMPTY, np.int64))
-        ids = np.flatnonzero(valid)
-        if len(ids):
-            for area, members in _groups(bbox, ids):
-                n = min(_pow2(len(members)), _pow2(max(1, _CHUNK // area)))
-                nchunks = _pow2(-(-len(members) // n))
-                grid = _pad(members, n * nchunks).reshape(nchunks, n)
-                buf = _cover(buf, prims, order, grid, area=area, width=width, height=height)
-        return _resolve(buf, prims, recipe, clip_slot, np.maximum(padded, 0), width=width, height=height, ntri=ntri)
+        if valid.any():
+            for area, ids, box in _jobs(bbox, valid, prims):
+                n = _shape_count(len(ids))
+                if n * area > _CHUNK:
+                    n = _CHUNK // area
+                nchunks = _shape_count(-(-len(ids) // n))
+                grid = _pad(ids, n * nchunks).reshape(nchunks, n)
+                boxes = np.zeros((n * nchunks, 3), np.int32)
+                boxes[: len(box)] = box
+                buf = _cover(buf, prims, order, grid, boxes.reshape(nchunks, n, 3), area=area, width=width, height=height)
+        tri, mask, prim = _resolve(buf, clip_slot, width=width, height=height, ntri=ntri)
+        return Fragments(tri, mask, prim, prims, recipe, jnp.asarray(np.maximum(padded, 0)))
