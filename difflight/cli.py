@@ -1,4 +1,4 @@
-"""The command line: ``difflight render | demo | parity ...``.
+"""The command line: ``difflight render | demo | parity | fit | landscape | view | fit-dataset``.
 
 A user's mistake (a bad file, an unknown model, a size of 0...) prints one line on stderr,
 ``difflight: error: <input>: expected <what>, got <what>``, and exits with code 2, before any
@@ -17,6 +17,7 @@ import numpy as np
 
 from .errors import InputError
 
+DEFAULT_VIEW_PORT = 8000
 CACHE_DIR = os.path.join(os.path.expanduser("~"), ".cache", "difflight", "jax")
 
 
@@ -119,19 +120,40 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def _browser_session(scene):
+    from . import browser
+
+    try:
+        return browser.Session(scene)
+    except browser.BrowserUnavailable as exc:
+        raise InputError(f"parity --browser: expected Chromium and Playwright, got none: {exc}") from None
+
+
 def cmd_parity(args) -> int:
+    import contextlib
+
     from . import parity, reference
 
     if args.matrix == (args.scene is not None):
         raise InputError("parity: expected either SCENE or --matrix, got " + ("both" if args.matrix else "neither"))
-    try:
-        name = reference.driver()
-    except reference.DriverUnavailable as exc:
-        raise InputError(f"parity: expected a GL driver through EGL, got none: {exc}") from None
+    with contextlib.ExitStack() as stack:
+        if args.browser:
+            first = _load(args) if args.scene is not None else parity.matrix(quick=args.quick)[0].scene
+            session = stack.enter_context(_browser_session(first))
+            driver, name = session.render_rgba, f"Chromium WebGL (difflight view): {session.renderer}"
+        else:
+            try:
+                driver, name = reference.render_rgba, reference.driver()
+            except reference.DriverUnavailable as exc:
+                raise InputError(f"parity: expected a GL driver through EGL, got none: {exc}") from None
+        return _parity(args, parity, driver, name)
+
+
+def _parity(args, parity, driver, name) -> int:
     print(f"reference driver: {name}")
     if args.scene is not None:
         scene = _load(args)
-        ours, ref = parity.pair(scene)
+        ours, ref = parity.pair(scene, driver)
         m = parity.compare(ours, ref)
         print(f"mask_mismatch {m.mask_mismatch} ({m.mask_frac:.4%} of {m.pixels} pixels)  max_lsb {m.max_lsb}  "
               f"exact_frac {m.exact_frac:.4f}  (covered in both: {m.covered})")
@@ -145,7 +167,7 @@ def cmd_parity(args) -> int:
     cases = parity.matrix(quick=args.quick)
     print(f"{'scene':58s} {'mask':>5s} {'max_lsb':>7s} {'exact':>7s}  result")
 
-    rows, summary = parity.run_matrix(cases)
+    rows, summary = parity.run_matrix(cases, driver=driver)
     for case, m, fails in rows:
         print(f"{case.name:58s} {m.mask_mismatch:5d} {m.max_lsb:7d} {m.exact_frac:7.4f}  {'FAIL ' + '; '.join(fails) if fails else 'ok'}")
     print(f"summary: {summary['scenes']} scenes, {summary['failed']} failed; mask 0 on {summary['mask_zero_scenes']:.1%} of scenes "
@@ -258,6 +280,32 @@ def cmd_fit_dataset(args) -> int:
     return 0 if ok == len(res["samples"]) else 1
 
 
+def _port(text: str) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        port = -1
+    if not 0 <= port <= 65535:
+        raise InputError(f"--port: expected an integer in [0, 65535] (0: any free port), got {text!r}")
+    return port
+
+
+def cmd_view(args) -> int:
+    from . import view
+    from .scene import PRESETS
+
+    if args.preset is not None and args.scene is not None:
+        raise InputError(f"view: expected SCENE.toml or --preset, got both ({args.scene!r} and --preset {args.preset})")
+    if args.preset is not None and args.preset not in PRESETS:
+        raise InputError(f"--preset: expected one of {', '.join(PRESETS)}, got {args.preset!r}")
+    port = _port(args.port)
+    args.scene = args.preset or args.scene or "ex11_01"
+    page = args.scene if args.scene in PRESETS else None
+    scene = _load(args)
+    target = view.read_target(args.target, scene) if args.target else None
+    return view.serve(scene, port, target, page, open_browser=not args.no_browser)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="difflight", description="Differentiable, GL-exact lighting models in JAX.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -275,6 +323,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--matrix", action="store_true", help="run the parity matrix")
     q.add_argument("--quick", action="store_true", help="with --matrix: one camera per mesh")
     q.add_argument("--out", help="with SCENE: write difflight.png, reference.png, difference.png here")
+    q.add_argument("--browser", action="store_true", help="compare with Chromium's WebGL (the difflight view page) instead of the EGL driver")
     q.set_defaults(func=cmd_parity)
     f = sub.add_parser("fit", help="fit material and light parameters to a target image")
     f.add_argument("target", help="target PNG (RGBA: alpha is the mask)")
@@ -296,6 +345,14 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--true", help="the true value(s), marked on the plot")
     g.add_argument("-o", "--output", default="landscape-out", help="output folder")
     g.set_defaults(func=cmd_landscape)
+    v = sub.add_parser("view", help="the lecture's two pages, live in a browser (WebGL), served on 127.0.0.1")
+    _scene_args(v, nargs="?")
+    v.set_defaults(scene=None)
+    v.add_argument("--preset", help="ex11_01 (five reflection models) or ex11_02 (Lambert/Phong x Gouraud/Phong); default ex11_01")
+    v.add_argument("--port", default=str(DEFAULT_VIEW_PORT), help="port on 127.0.0.1 (default 8000; 0: any free port)")
+    v.add_argument("--no-browser", action="store_true", help="do not open a browser; only print the URL")
+    v.add_argument("--target", help="target PNG for the loss panel (served at /target.png)")
+    v.set_defaults(func=cmd_view)
     ds = sub.add_parser("fit-dataset", help="fit every sample of a data_gen dataset, batched over the JAX devices")
     ds.add_argument("dataset", help="a folder written by python -m data_gen.make")
     ds.add_argument("--fit", help="parameters to fit (default: the model's material parameters)")

@@ -80,12 +80,15 @@ def failures(m: Metrics, model: str) -> list[str]:
     return out
 
 
-def pair(scene: Scene):
-    """(ours, reference) RGBA uint8 images of one scene; the reference on the EGL driver."""
-    from . import reference
+def pair(scene: Scene, driver=None):
+    """(ours, reference) RGBA uint8 images of one scene; the reference on the EGL driver, or on
+    ``driver`` (a function scene -> (H, W, 4) uint8, such as `difflight.browser.Session.render_rgba`)."""
+    if driver is None:
+        from . import reference
 
+        driver = reference.render_rgba
     ours = to_unorm8(render_rgba(scene))
-    return ours, reference.render_rgba(scene)
+    return ours, driver(scene)
 
 
 def difference_image(ours: np.ndarray, ref: np.ndarray, gain: int = 64) -> np.ndarray:
@@ -152,12 +155,12 @@ def matrix(quick: bool = False) -> list[Case]:
     return cases
 
 
-def run_matrix(cases, progress=None):
-    """[(case, metrics, failures)], and the summary dict."""
+def run_matrix(cases, progress=None, driver=None):
+    """[(case, metrics, failures)], and the summary dict (``driver``: as for `pair`)."""
     rows = []
     t0 = time.perf_counter()
     for i, case in enumerate(cases):
-        ours, ref = pair(case.scene)
+        ours, ref = pair(case.scene, driver)
         m = compare(ours, ref)
         rows.append((case, m, failures(m, case.model)))
         if progress:
