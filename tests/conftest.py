@@ -1,5 +1,5 @@
-"""Shared fixtures. GL tests need the reference driver: they skip with a reason on a developer's
-machine without it, and fail where DIFFLIGHT_REQUIRE_GL=1 (set by .ci/run)."""
+"""Shared fixtures. GL tests need the reference driver, browser tests headless Chromium: they skip with a reason on a developer's
+machine without them, and fail where DIFFLIGHT_REQUIRE_GL=1 or DIFFLIGHT_REQUIRE_BROWSER=1 (set by .ci/run)."""
 
 import os
 
@@ -23,3 +23,20 @@ def gl():
             pytest.fail(f"GL reference required (DIFFLIGHT_REQUIRE_GL=1) but unavailable: {exc}")
         pytest.skip(f"GL reference unavailable: {exc}")
     return reference
+
+
+@pytest.fixture(scope="session")
+def browser():
+    """Headless Chromium (Debian's, through Playwright) with WebGL on SwiftShader; skips with a
+    reason without it, and fails where DIFFLIGHT_REQUIRE_BROWSER=1 (set by .ci/run)."""
+    from difflight import browser as br
+
+    try:
+        pw, b = br.launch()
+    except br.BrowserUnavailable as exc:
+        if os.environ.get("DIFFLIGHT_REQUIRE_BROWSER") == "1":
+            pytest.fail(f"browser required (DIFFLIGHT_REQUIRE_BROWSER=1) but unavailable: {exc}")
+        pytest.skip(f"browser unavailable: {exc}")
+    yield b
+    b.close()
+    pw.stop()
