@@ -9,7 +9,7 @@
 set -euo pipefail
 cd "$(dirname "$0")"
 
-DEB_PACKAGES=(python3 python3-venv python3-pip libegl1 libegl-mesa0 libgl1-mesa-dri)
+DEB_PACKAGES=(python3 python3-venv python3-pip libegl1 libegl-mesa0 libgl1-mesa-dri chromium)
 
 need=()
 for p in "${DEB_PACKAGES[@]}"; do
@@ -29,7 +29,7 @@ fi
 stamp=.venv/.difflight-installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   .venv/bin/python -m pip install -q --upgrade pip >/dev/null
-  .venv/bin/python -m pip install -q -e '.[test,gl,plot]'
+  .venv/bin/python -m pip install -q -e '.[test,gl,plot,browser]'
   touch "$stamp"
 fi
 
