@@ -267,13 +267,19 @@ function plotCurve() {
   const { shininess: xs, loss: ys } = curve;
   const L = 36, R = 8, T = 8, B = 22, W = c.width - L - R, H = c.height - T - B;
   const x0 = Math.min(...xs), x1 = Math.max(...xs);
-  const y1 = Math.max(...ys, currentLoss ?? 0) || 1;
-  const X = (x) => L + ((x - x0) / (x1 - x0)) * W, Y = (y) => T + H - (y / y1) * H;
+  // log10 of the loss: the dip at the fit's answer is orders of magnitude deep; 0 sits at the floor
+  const all = [...ys, currentLoss ?? 0].filter((y) => y > 0);
+  const top = Math.log10(Math.max(...all, 1e-12));
+  const floor = Math.min(Math.log10(Math.min(...all, 1)) - 0.3, top - 1);
+  const X = (x) => L + ((x - x0) / (x1 - x0)) * W;
+  const Y = (y) => T + H - ((Math.max(y > 0 ? Math.log10(y) : floor, floor) - floor) / (top - floor)) * H;
+  const y1 = 10 ** top;
   ctx.strokeStyle = "#666"; ctx.lineWidth = 1;
   ctx.strokeRect(L, T, W, H);
   ctx.fillStyle = "#aaa"; ctx.font = "10px sans-serif";
-  ctx.fillText(y1.toPrecision(2), 2, T + 8);
-  ctx.fillText("0", 2, T + H);
+  ctx.fillText(y1.toExponential(0), 2, T + 8);
+  ctx.fillText((10 ** floor).toExponential(0), 2, T + H);
+  ctx.fillText("log", 2, T + H / 2);
   ctx.fillText(`shininess ${x0} .. ${x1}`, L, c.height - 6);
   ctx.strokeStyle = "#4af"; ctx.lineWidth = 1.5; ctx.beginPath();
   xs.forEach((x, i) => (i ? ctx.lineTo(X(x), Y(ys[i])) : ctx.moveTo(X(x), Y(ys[i]))));
