@@ -173,13 +173,14 @@ DRIVER_DIFFERENCES = {
     **{f"sphere/near-cut/256x256/{light}/{model}/flat": SUBPIXEL + "on ~0.1% of the pixels, next to edges between two "
        "flat-shaded triangles, the other triangle wins (max_lsb 16-98); the interiors are exact"
        for light in parity.LIGHTS for model in ("lambert", "phong", "blinn", "minnaert")},
-    **{f"sphere/near-cut/256x256/{light}/{model}/gouraud": "pow in the vertex shader: SwiftShader's and llvmpipe's pow "
-       "differ enough that the interpolated Gouraud colour of Phong and Blinn is 1 LSB off on 16-35% of the pixels "
-       "(max_lsb 1 and no mask mismatch hold; exact_frac 0.65-0.84 < 0.97)"
+    **{f"sphere/near-cut/256x256/{light}/{model}/gouraud": "Gouraud colour with a specular term: 1 LSB off on 16-35% "
+       "of the pixels (max_lsb 1 and no mask mismatch hold; exact_frac 0.65-0.84 < 0.97); it grows with the exponent "
+       "(Phong/Gouraud exact_frac 0.94 at s = 1, 0.84 at 30, 0.79 at 100; per pixel 0.97-0.985); cause not isolated "
+       "(SwiftShader's vertex-stage pow, or its interpolation of steep colour gradients)"
        for light in parity.LIGHTS for model in ("phong", "blinn")},
     **{f"teapot/front/64x64/{light}/phong/phong": SUBPIXEL + "at 64x64 two silhouette pixels change coverage "
        "(> 0.01%), where the spout and handle overlap the body other triangles win (max_lsb 7-12), and the fast colour "
-       "gradients per pixel turn the shifted sample positions into 1-LSB differences on ~25% of the pixels"
+       "gradients per pixel likely turn the shifted sample positions into 1-LSB differences on ~25% of the pixels"
        for light in parity.LIGHTS},
     **{f"torus/oblique/320x200/{light}/phong/phong": SUBPIXEL + "along the torus' inner silhouette, where it overlaps "
        "itself, other triangles win (max_lsb 9-192), and ~11-15% of the pixels are 1 LSB off (exact_frac 0.85-0.90)"
