@@ -3,7 +3,8 @@
 The pipeline, one module per stage in the order data flows:
 `mesh` -> `camera` -> `raster` (clip and rasterize) -> `interpolate` -> `reflect` -> `image`,
 assembled by `pipeline`; `scene` reads and validates the scene file; `fitting` recovers
-parameters from images with optimistix; `reference` draws a scene on a real GL driver.
+parameters from images with optimistix; `reference` draws a scene on a real GL driver; `view` serves
+the lecture's pages in a browser (WebGL), which `browser` drives as a second real-driver reference.
 """
 
 from .camera import look_at, model_matrix, normal_matrix, perspective
