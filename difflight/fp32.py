@@ -26,6 +26,7 @@ finite gradients (the double-``where`` pattern).
 from __future__ import annotations
 
 import contextlib
+import math
 
 import jax
 import jax.numpy as jnp
@@ -214,6 +215,25 @@ def safe_pow(x, y):
     return jnp.where(ok, exp2_approx(mul(log2_approx(xs), y)), 0.0)
 
 
+
+
+def fence(x, ndim: int = 1):
+    """``x``, computed once: XLA's CPU backend does not fuse its producers into its consumers.
+
+    XLA duplicates cheap producers into each consumer's loop, so a small value (the light
+    vector, a primitive's plane coefficients) that is broadcast or gathered to every fragment
+    would be recomputed for every fragment, several times over. Each row of ``x`` (its last
+    ``ndim`` axes, flattened) is multiplied by the identity matrix: a real matrix product, which
+    XLA does not fuse. It is exact, except that it turns -0 into +0 (which no output byte can
+    tell: zeros reach the colour only through sums, products, comparisons and the clamp) and
+    that a NaN or an infinity spreads along its row (rows are one primitive's values, which a
+    NaN spoils anyway).
+    """
+    if _PLAIN[0] or x.ndim == 0:
+        return x
+    k = math.prod(x.shape[x.ndim - ndim:])
+    y = jnp.matmul(x.reshape(-1, k), jnp.eye(k, dtype=x.dtype), precision=lax.Precision.HIGHEST)
+    return y.reshape(x.shape)
 
 
 def reflect(i, n):

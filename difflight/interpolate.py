@@ -25,8 +25,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .fp32 import mat_vec, mul, normalize
-from .raster import ClipRecipe, Fragments, apply_recipe, plane_coefficients, plane_eval
+from .fp32 import fence, mat_vec, mul, normalize
+from .raster import ClipRecipe, Fragments, apply_recipe, plane_eval, plane_from_geometry, plane_geometry
 
 INTERPS = ("gouraud", "phong", "flat")
 
@@ -39,8 +39,9 @@ class PixelSetup(NamedTuple):
     work runs on that list. Per fragment: valid (N,) bool; pix (N,) int32 the GL-order linear
     pixel index (H W for padding); prim (N,) the primitive drawn there; i, j (N,) int32 pixel
     indices; inv_w (N,) ``1 / plane(1/w)``, shared by every varying. Per primitive (P = T
-    triangles + 7 per clipped triangle): xs, ys, oow (P, 3) the corners in the driver's setup
-    order; perm (P, 3) setup-order corner -> primitive corner. recipe and clip_tri: the
+    triangles + 7 per clipped triangle): geom (P, 6) the attribute-independent part of the plane
+    set-up (`difflight.raster.plane_geometry`); oow (P, 3) the corners' 1/w in the driver's
+    setup order; perm (P, 3) setup-order corner -> primitive corner. recipe and clip_tri: the
     clipping recipe and the original triangle of each clipped slot.
     """
 
@@ -50,8 +51,7 @@ class PixelSetup(NamedTuple):
     i: jax.Array
     j: jax.Array
     inv_w: jax.Array
-    xs: jax.Array
-    ys: jax.Array
+    geom: jax.Array
     oow: jax.Array
     perm: jax.Array
     recipe: ClipRecipe
@@ -74,10 +74,11 @@ def pixel_setup(frags: Fragments, nfrag: int) -> PixelSetup:
     safe = jnp.where(valid, pix, 0)
     j, i = (safe // w).astype(jnp.int32), (safe % w).astype(jnp.int32)
     prim = frags.prim.reshape(-1)[safe]
-    wcoef = jnp.stack(plane_coefficients(pr.xs, pr.ys, pr.oow))[:, prim]  # per primitive, gathered once
-    q = plane_eval(tuple(wcoef), i, j)
+    geom = fence(plane_geometry(pr.xs, pr.ys))  # once per primitive (`difflight.fp32.fence`)
+    wcoef = fence(jnp.stack(plane_from_geometry(geom, pr.oow), axis=-1))[prim]  # gathered once
+    q = plane_eval(tuple(wcoef[:, k] for k in range(3)), i, j)
     inv_w = jnp.float32(1.0) / jnp.where(valid, q, 1.0)
-    return PixelSetup(valid, pix.astype(jnp.int32), prim, i, j, inv_w, pr.xs, pr.ys, pr.oow, pr.perm, frags.recipe,
+    return PixelSetup(valid, pix.astype(jnp.int32), prim, i, j, inv_w, geom, pr.oow, pr.perm, frags.recipe,
                       frags.clip_tri)
 
 
@@ -100,9 +101,10 @@ def interpolate_corners(ps: PixelSetup, corner_attr, ntri: int):
     ``plane(a/w)(i, j) * (1 / plane(1/w)(i, j))``.
     """
     vals = _prim_corner_values(ps, corner_attr, ntri)  # (P, 3, C)
-    a_w = mul(jnp.swapaxes(vals, -1, -2), ps.oow[:, None, :])  # (P, C, 3)
-    coef = jnp.stack(plane_coefficients(ps.xs[:, None, :], ps.ys[:, None, :], a_w))[:, ps.prim]  # (3, N, C), one gather
-    out = mul(plane_eval(tuple(coef), ps.i[..., None], ps.j[..., None]), ps.inv_w[..., None])
+    a_w = fence(mul(jnp.swapaxes(vals, -1, -2), ps.oow[:, None, :]), ndim=2)  # (P, C, 3)
+    coef = fence(jnp.stack(plane_from_geometry(ps.geom[:, None, :], a_w), axis=-1), ndim=2)  # (P, C, 3), once per primitive
+    coef = coef[ps.prim]  # (N, C, 3), one gather
+    out = mul(plane_eval(tuple(coef[..., k] for k in range(3)), ps.i[..., None], ps.j[..., None]), ps.inv_w[..., None])
     return jnp.where(ps.valid[..., None], out, 0.0)
 
 
@@ -156,7 +158,7 @@ def surface(interp: str, vertices, normals, face_normals, faces, mv, nmat, frags
     if interp == "gouraud":
         return Surface(frags.mask, zeros, zeros, zeros, n, v4[:, :3], normalize(-v4[:, :3]), faces, ps)
     if interp == "phong":
-        varyings = jnp.concatenate([n, v4[:, :3]], axis=1)  # vNormal, vVertex.xyz (w is not used)
+        varyings = fence(jnp.concatenate([n, v4[:, :3]], axis=1))  # vNormal, vVertex.xyz (w is not used)
         vals = interpolate_corners(ps, lambda t: varyings[faces[t]], faces.shape[0])
     else:  # flat: every corner carries its face's normal (the reference draws unwelded vertices)
         _, fn = eye_space(vertices[:1].repeat(len(face_normals), 0), face_normals, mv, nmat)
@@ -169,4 +171,5 @@ def surface(interp: str, vertices, normals, face_normals, faces, mv, nmat, frags
 
 def gouraud(vertex_color, surf: Surface):
     """(V, 3) per-vertex colours -> (N, 3) per fragment, interpolated unclamped as ``vFinalColor``."""
+    vertex_color = fence(vertex_color)  # the vertex stage runs once per vertex, not once per corner
     return interpolate_corners(surf.setup, lambda t: vertex_color[surf.faces[t]], surf.faces.shape[0])

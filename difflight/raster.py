@@ -51,7 +51,7 @@ import numpy as np
 from jax import lax
 
 from .errors import InputError
-from .fp32 import fma, mat_vec, mul
+from .fp32 import fence, fma, mat_vec, mul
 
 SUBPIXEL_BITS = 8
 ONE = 1 << SUBPIXEL_BITS  # one pixel in fixed point
@@ -249,7 +249,8 @@ def _setup(pos, new_vertex, valid, width, height):
     """(P, 3, 4) clip positions -> `Prims`."""
     w = pos[..., 3]
     pos = jnp.where(valid[:, None, None], pos, jnp.array([0.0, 0.0, 0.0, 1.0], pos.dtype))
-    xw, yw, zw, oow = _window(pos, new_vertex, width, height)
+    win = fence(jnp.stack(_window(pos, new_vertex, width, height), axis=-1), ndim=2)  # once, for every use below
+    xw, yw, zw, oow = (win[..., k] for k in range(4))
     X = jnp.round(xw * jnp.float32(ONE)).astype(jnp.int64)
     Y = jnp.round(yw * jnp.float32(ONE)).astype(jnp.int64)
     area = (X[:, 1] - X[:, 0]) * (Y[:, 2] - Y[:, 0]) - (X[:, 2] - X[:, 0]) * (Y[:, 1] - Y[:, 0])
@@ -284,11 +285,11 @@ def _setup_all(clip, faces, direct, cl_pos, recipe: ClipRecipe, *, width, height
 # --- planes: depth and attributes, as llvmpipe sets them up and evaluates them ------------------
 
 
-def plane_coefficients(xs, ys, a):
-    """llvmpipe's plane setup for values ``a`` (..., 3) at corners (xs, ys) (..., 3), setup order.
+def plane_geometry(xs, ys):
+    """The attribute-independent half of llvmpipe's plane set-up, per primitive: (..., 6).
 
-    Returns (a0, dadx, dady), the plane ``a0 + dadx x + dady y`` over integer pixel indices
-    (the 0.5 pixel-centre offset is folded into a0, as llvmpipe does).
+    ``(x0 - 1/2, y0 - 1/2, dx20 / det, dy20 / det, dx01 / det, dy01 / det)`` for corners
+    (xs, ys) (..., 3) in setup order. Shared by every varying of the primitive.
     """
     h = jnp.float32(0.5)
     x0c, y0c = xs[..., 0] - h, ys[..., 0] - h
@@ -296,12 +297,26 @@ def plane_coefficients(xs, ys, a):
     dx20, dy20 = xs[..., 2] - xs[..., 0], ys[..., 2] - ys[..., 0]
     det = mul(dx01, dy20) - mul(dy01, dx20)
     ooa = jnp.float32(1.0) / jnp.where(det != 0, det, 1.0)
-    dx20o, dy20o, dx01o, dy01o = (mul(v, ooa) for v in (dx20, dy20, dx01, dy01))
+    return jnp.stack([x0c, y0c] + [mul(v, ooa) for v in (dx20, dy20, dx01, dy01)], axis=-1)
+
+
+def plane_from_geometry(geom, a):
+    """(a0, dadx, dady) for values ``a`` (..., 3) at the corners of primitives with `plane_geometry` ``geom``."""
+    x0c, y0c, dx20o, dy20o, dx01o, dy01o = (geom[..., k] for k in range(6))
     da01, da20 = a[..., 0] - a[..., 1], a[..., 2] - a[..., 0]
     dadx = mul(da01, dy20o) - mul(da20, dy01o)
     dady = mul(da20, dx01o) - mul(da01, dx20o)
     a0 = a[..., 0] - (mul(dadx, x0c) + mul(dady, y0c))
     return a0, dadx, dady
+
+
+def plane_coefficients(xs, ys, a):
+    """llvmpipe's plane setup for values ``a`` (..., 3) at corners (xs, ys) (..., 3), setup order.
+
+    Returns (a0, dadx, dady), the plane ``a0 + dadx x + dady y`` over integer pixel indices
+    (the 0.5 pixel-centre offset is folded into a0, as llvmpipe does).
+    """
+    return plane_from_geometry(plane_geometry(xs, ys), a)
 
 
 def plane_eval(coef, i, j):

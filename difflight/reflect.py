@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from .fp32 import dot, mat_vec, mul, normalize, reflect, safe_pow
+from .fp32 import dot, fence, mat_vec, mul, normalize, reflect, safe_pow
 
 MODELS = ("lambert", "phong", "blinn", "toon", "minnaert")
 
@@ -77,7 +77,7 @@ def light_vector(kind: str, position, light_matrix, p):
     point: ``normalize(p - q)`` with ``q = (uLightMatrix * vec4(uPointLightLocation, 1)).xyz``.
     """
     m = light_matrix
-    if kind == "directional":
-        return jnp.broadcast_to(normalize(mat_vec(m[:3, :3], p["light_direction"])), position.shape)
-    q = mat_vec(m, jnp.concatenate([p["light_position"], jnp.ones((1,), jnp.float32)]))[:3]
+    if kind == "directional":  # fenced: computed once, not once per fragment (`difflight.fp32.fence`)
+        return jnp.broadcast_to(fence(normalize(mat_vec(m[:3, :3], p["light_direction"]))), position.shape)
+    q = fence(mat_vec(m, jnp.concatenate([p["light_position"], jnp.ones((1,), jnp.float32)]))[:3])
     return normalize(position - q)
