@@ -10,26 +10,35 @@ from __future__ import annotations
 import os
 import tempfile
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .errors import InputError
 
 
-def finish(color, pix, valid, background_gl):
+def finish(color, pix, valid, background, shape):
     """``gl_FragColor`` of the fragments -> the framebuffer as an image, top row first.
 
     color (N, 3) per fragment; pix (N,) their GL-order linear pixel indices; valid (N,);
-    background_gl (H, W, 3) the clear colour. Colours are clamped to [0, 1] (as GL does on
-    writing a unorm framebuffer); uncovered pixels keep the clear colour.
+    background (3,) the clear colour; shape (H, W). Colours are clamped to [0, 1] (as GL does
+    on writing a unorm framebuffer); uncovered pixels keep the clear colour.
     """
-    h, w, _ = background_gl.shape
-    rgb = background_gl.reshape(-1, 3).at[jnp.where(valid, pix, h * w)].set(jnp.clip(color, 0.0, 1.0), mode="drop")
+    h, w = shape
+    bg = jnp.broadcast_to(jnp.asarray(background, color.dtype), (h * w, 3))
+    rgb = bg.at[jnp.where(valid, pix, h * w)].set(jnp.clip(color, 0.0, 1.0), mode="drop")
     return rgb.reshape(h, w, 3)[::-1]
 
 
+@jax.jit
+def _unorm8(x):
+    return jnp.round(jnp.clip(x.astype(jnp.float32), 0.0, 1.0) * jnp.float32(255.0)).astype(jnp.uint8)
+
+
 def to_unorm8(image) -> np.ndarray:
-    """(H, W, C) float in [0, 1] -> uint8 by clamping and rounding to nearest, ``round(255 x)``."""
+    """(H, W, C) float in [0, 1] -> uint8 by clamping and rounding to nearest (half to even), ``round(255 x)``."""
+    if isinstance(image, jax.Array):
+        return np.asarray(_unorm8(image))
     x = np.clip(np.asarray(image, np.float32), 0.0, 1.0) * np.float32(255.0)
     return np.rint(x).astype(np.uint8)
 

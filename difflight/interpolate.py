@@ -24,6 +24,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .fp32 import fence, mat_vec, mul, normalize
 from .raster import ClipRecipe, Fragments, apply_recipe, plane_eval, plane_from_geometry, plane_geometry
@@ -58,18 +59,23 @@ class PixelSetup(NamedTuple):
     clip_tri: jax.Array
 
 
-def fragment_count(frags: Fragments) -> int:
-    """The fragment list's length for these fragments: the covered count rounded up to m 2^k,
-    m in 4..8 (at most 25% padding; few distinct shapes, so few compiled programs), >= 64."""
-    n = int(jnp.sum(frags.mask))
+def fragment_list(frags: Fragments) -> np.ndarray:
+    """The covered pixels as a fragment list: (N,) int32 GL-order linear pixel indices, found on
+    the host; padded with H W up to N = the covered count rounded up to m 2^k, m in 4..8 (at
+    most 25% padding; few distinct shapes, so few compiled programs), N >= 64."""
+    mask = np.asarray(frags.mask).reshape(-1)
+    pix = np.flatnonzero(mask).astype(np.int32)
+    n = len(pix)
     k = max(0, n.bit_length() - 3)
-    return max(64, -(-n >> k) << k)
+    out = np.full(max(64, -(-n >> k) << k), mask.size, np.int32)
+    out[:n] = pix
+    return out
 
 
-def pixel_setup(frags: Fragments, nfrag: int) -> PixelSetup:
+def pixel_setup(frags: Fragments, pix) -> PixelSetup:
+    """`PixelSetup` for the fragment list ``pix`` (`fragment_list`)."""
     pr = frags.prims
     h, w = frags.mask.shape
-    (pix,) = jnp.nonzero(frags.mask.reshape(-1), size=nfrag, fill_value=h * w)
     valid = pix < h * w
     safe = jnp.where(valid, pix, 0)
     j, i = (safe // w).astype(jnp.int32), (safe % w).astype(jnp.int32)
@@ -118,7 +124,7 @@ def to_pixels(values, ps: PixelSetup, shape, fill=0.0):
 def interpolate_attribute(attr, faces, frags: Fragments):
     """(V, C) per-vertex attribute -> (H, W, C) at each pixel (GL row order), as the driver
     interpolates a varying; 0 where nothing was drawn."""
-    ps = pixel_setup(frags, fragment_count(frags))
+    ps = pixel_setup(frags, jnp.asarray(fragment_list(frags)))
     return to_pixels(interpolate_corners(ps, lambda t: attr[faces[t]], faces.shape[0]), ps, frags.mask.shape)
 
 
@@ -148,11 +154,12 @@ def eye_space(vertices, normals, mv, nmat):
     return v4, normalize(mat_vec(nmat, normals))
 
 
-def surface(interp: str, vertices, normals, face_normals, faces, mv, nmat, frags: Fragments, nfrag: int) -> Surface:
+def surface(interp: str, vertices, normals, face_normals, faces, mv, nmat, frags: Fragments, pix) -> Surface:
     """Per-fragment (or per-vertex, for Gouraud) geometry for one interpolation model."""
     if interp not in INTERPS:
         raise ValueError(f"interp: expected one of {', '.join(INTERPS)}, got {interp!r}")
-    ps = pixel_setup(frags, nfrag)
+    ps = pixel_setup(frags, pix)
+    nfrag = pix.shape[0]
     v4, n = eye_space(vertices, normals, mv, nmat)
     zeros = jnp.zeros((nfrag, 3), jnp.float32)
     if interp == "gouraud":

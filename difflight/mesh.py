@@ -39,10 +39,12 @@ class Mesh:
     normals: np.ndarray
     name: str = "mesh"
 
-    @property
+    @functools.cached_property
     def face_normals(self) -> np.ndarray:
-        """(F, 3) float32 unit face normals, ``normalize(cross(p1 - p0, p2 - p0))``."""
-        return _normalize_rows(_face_cross(self.vertices, self.faces))
+        """(F, 3) float32 unit face normals, ``normalize(cross(p1 - p0, p2 - p0))`` (computed once, read-only)."""
+        out = _normalize_rows(_face_cross(self.vertices, self.faces))
+        out.flags.writeable = False
+        return out
 
 
 def _face_cross(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:

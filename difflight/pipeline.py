@@ -46,7 +46,7 @@ def params_of(scene: Scene) -> dict:
         p["light_direction"] = li.direction
     else:
         p["light_position"] = li.position
-    return {k: jnp.asarray(v, jnp.float32) for k, v in p.items()}
+    return jax.device_put({k: np.asarray(v, np.float32) for k, v in p.items()})  # one transfer, not one per array
 
 
 class Fixed(NamedTuple):
@@ -54,7 +54,7 @@ class Fixed(NamedTuple):
 
     surface: interp_mod.Surface
     light_matrix: jax.Array  # (4, 4) world -> eye (uLightMatrix)
-    background: jax.Array  # (H, W, 3) the clear colour, GL row order
+    background: jax.Array  # (3,) the clear colour
 
 
 def rasterize_scene(scene: Scene) -> raster.Fragments:
@@ -64,23 +64,25 @@ def rasterize_scene(scene: Scene) -> raster.Fragments:
     return raster.rasterize(clip, m.faces, scene.width, scene.height)
 
 
-@functools.partial(jax.jit, static_argnames=("interp", "nfrag"))
-def _surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, nfrag):
-    return interp_mod.surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, nfrag)
+@functools.partial(jax.jit, static_argnames=("interp",))
+def _surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, pix):
+    return interp_mod.surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, pix)
 
 
 def fixed_of(scene: Scene, frags: raster.Fragments | None = None) -> Fixed:
     """Rasterize once and precompute the per-pixel geometry of the scene's interpolation model."""
     frags = rasterize_scene(scene) if frags is None else frags
-    if not bool(jnp.any(frags.mask)):
+    pix = interp_mod.fragment_list(frags)
+    if pix[0] == scene.width * scene.height:
         warnings.warn(f"{scene.source}: nothing visible: the mesh covers no pixel "
                       "(check camera.eye, camera.target, camera.near/far and the mesh transform)", UserWarning, stacklevel=3)
     m = scene.mesh
-    surf = _surface(scene.material.interp, jnp.asarray(m.vertices), jnp.asarray(m.normals), jnp.asarray(m.face_normals),
+    interp = scene.material.interp
+    face_normals = m.face_normals if interp == "flat" else np.zeros((0, 3), np.float32)  # only flat uses them
+    surf = _surface(interp, jnp.asarray(m.vertices), jnp.asarray(m.normals), jnp.asarray(face_normals),
                     jnp.asarray(m.faces), jnp.asarray(scene.mv_matrix), jnp.asarray(scene.normal_matrix), frags,
-                    nfrag=interp_mod.fragment_count(frags))
-    bg = np.broadcast_to(np.asarray(scene.background, np.float32), (scene.height, scene.width, 3))
-    return Fixed(surf, jnp.asarray(scene.view_matrix), jnp.asarray(bg))
+                    jnp.asarray(pix))
+    return Fixed(surf, jnp.asarray(scene.view_matrix), jnp.asarray(scene.background, jnp.float32))
 
 
 def shade(model: str, interp: str, light: str, fixed: Fixed, params: dict):
@@ -97,7 +99,7 @@ def shade(model: str, interp: str, light: str, fixed: Fixed, params: dict):
     else:
         pos, n, v = surf.position, surf.normal, surf.view
         color = f(n, light_vector(light, pos, fixed.light_matrix, params), v, params)
-    return finish(color, surf.setup.pix, surf.setup.valid, fixed.background)
+    return finish(color, surf.setup.pix, surf.setup.valid, fixed.background, surf.mask.shape)
 
 
 _shade = jax.jit(shade, static_argnums=(0, 1, 2))

@@ -383,8 +383,10 @@ def _cover(buf, prims: Prims, order, idx, box, *, area: int, width: int, height:
         z = plane_eval((zp[:, 0:1], zp[:, 1:2], zp[:, 2:3]), pi, pj)
         d = _depth_key(z)
         inside = inside & (d < DEPTH_MAX)  # LESS against the cleared depth 1.0
-        key = (d << 32) | order[ids][:, None].astype(jnp.int64)
-        pix = jnp.where(inside, pj * width + pi, width * height)
+        # a sample that is not drawn scatters the empty key (a no-op for min) to wherever its
+        # index points: the index needs no coverage or depth, which XLA would compute twice
+        key = jnp.where(inside, (d << 32) | order[ids][:, None].astype(jnp.int64), _EMPTY)
+        pix = pj * width + pi
         return buf.at[pix.reshape(-1)].min(key.reshape(-1), mode="drop"), None
 
     buf, _ = lax.scan(step, buf, (idx, box))
@@ -626,10 +628,8 @@ def rasterize(clip, faces, width: int, height: int) -> Fragments:
         buf = jax.device_put(np.full(width * height, _EMPTY, np.int64))
         if valid.any():
             for area, ids, box in _jobs(bbox, valid, prims):
-                n = _shape_count(len(ids))
-                if n * area > _CHUNK:
-                    n = _CHUNK // area
-                nchunks = _shape_count(-(-len(ids) // n))
+                nchunks = -(-len(ids) * area // _CHUNK)  # steps of at most _CHUNK samples
+                n = _shape_count(-(-len(ids) // nchunks))
                 grid = _pad(ids, n * nchunks).reshape(nchunks, n)
                 boxes = np.zeros((n * nchunks, 3), np.int32)
                 boxes[: len(box)] = box

@@ -39,6 +39,7 @@ The file format (keys may be added; unknown keys give a warning naming them)::
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import os
 import tomllib
@@ -96,6 +97,11 @@ class Material:
         return default_ambient(self.model) if self.ambient is None else self.ambient
 
 
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Scene:
     """One frame: mesh, transform, camera, light, material, image size ``(width, height)``."""
@@ -123,34 +129,34 @@ class Scene:
     def height(self) -> int:
         return self.size[1]
 
-    # Matrices, float32 as both renderers use them (row-major, column vectors).
-    @property
+    # Matrices, float32 as both renderers use them (row-major, column vectors); computed once, read-only.
+    @functools.cached_property
     def view_matrix(self) -> np.ndarray:
         """World -> eye; the lecture's ``uLightMatrix``."""
         c = self.camera
-        return cam.look_at(c.eye, c.target, c.up).astype(np.float32)
+        return _frozen(cam.look_at(c.eye, c.target, c.up).astype(np.float32))
 
-    @property
+    @functools.cached_property
     def model_matrix(self) -> np.ndarray:
-        return cam.model_matrix(self.translate, self.rotate_deg, self.scale).astype(np.float32)
+        return _frozen(cam.model_matrix(self.translate, self.rotate_deg, self.scale).astype(np.float32))
 
-    @property
+    @functools.cached_property
     def mv_matrix(self) -> np.ndarray:
         """Object -> eye, ``uMVMatrix``."""
         c = self.camera
         mv = cam.look_at(c.eye, c.target, c.up) @ cam.model_matrix(self.translate, self.rotate_deg, self.scale)
-        return mv.astype(np.float32)
+        return _frozen(mv.astype(np.float32))
 
-    @property
+    @functools.cached_property
     def projection(self) -> np.ndarray:
         """Eye -> clip, ``uPMatrix``, as glMatrix ``mat4.perspective``."""
         c = self.camera
-        return cam.perspective(math.radians(c.fovy_deg), self.width / self.height, c.near, c.far).astype(np.float32)
+        return _frozen(cam.perspective(math.radians(c.fovy_deg), self.width / self.height, c.near, c.far).astype(np.float32))
 
-    @property
+    @functools.cached_property
     def normal_matrix(self) -> np.ndarray:
         """``uNMatrix``: inverse transpose of the upper 3x3 of ``uMVMatrix``."""
-        return cam.normal_matrix(self.mv_matrix.astype(np.float64)).astype(np.float32)
+        return _frozen(cam.normal_matrix(self.mv_matrix.astype(np.float64)).astype(np.float32))
 
     def with_overrides(self, **kw) -> "Scene":
         """A copy with material fields (model, interp, color, ...) or ``size`` replaced."""
