@@ -38,17 +38,20 @@ class PixelSetup(NamedTuple):
     The covered pixels are compacted into a list of N fragments (N = the covered count rounded
     up to m 2^k, m in 4..8, so that shapes, and compiled programs, change rarely); all per-pixel
     work runs on that list. Per fragment: valid (N,) bool; pix (N,) int32 the GL-order linear
-    pixel index (H W for padding); prim (N,) the primitive drawn there; i, j (N,) int32 pixel
-    indices; inv_w (N,) ``1 / plane(1/w)``, shared by every varying. Per primitive (P = T
-    triangles + 7 per clipped triangle): geom (P, 6) the attribute-independent part of the plane
-    set-up (`difflight.raster.plane_geometry`); oow (P, 3) the corners' 1/w in the driver's
-    setup order; perm (P, 3) setup-order corner -> primitive corner. recipe and clip_tri: the
-    clipping recipe and the original triangle of each clipped slot.
+    pixel index (H W for padding); prim (N,) the drawn primitive's index in ``vis``; i, j (N,)
+    int32 pixel indices; inv_w (N,) ``1 / plane(1/w)``, shared by every varying. Per visible
+    primitive (the Q primitives some fragment shows, of P = T triangles + 7 per clipped
+    triangle; Q rounded up like N): vis (Q,) its index among the P; geom (Q, 6) the
+    attribute-independent part of the plane set-up (`difflight.raster.plane_geometry`); oow
+    (Q, 3) the corners' 1/w in the driver's setup order; perm (Q, 3) setup-order corner ->
+    primitive corner. recipe and clip_tri: the clipping recipe and the original triangle of
+    each clipped slot. Per-primitive work thus follows the visible primitives, not the mesh.
     """
 
     valid: jax.Array
     pix: jax.Array
     prim: jax.Array
+    vis: jax.Array
     i: jax.Array
     j: jax.Array
     inv_w: jax.Array
@@ -59,44 +62,71 @@ class PixelSetup(NamedTuple):
     clip_tri: jax.Array
 
 
-def fragment_list(frags: Fragments) -> np.ndarray:
-    """The covered pixels as a fragment list: (N,) int32 GL-order linear pixel indices, found on
-    the host; padded with H W up to N = the covered count rounded up to m 2^k, m in 4..8 (at
-    most 25% padding; few distinct shapes, so few compiled programs), N >= 64."""
+def _shape_count(n: int, least: int = 64) -> int:
+    """``n`` rounded up to m 2^k, m in 4..8 (at most 25% padding; few distinct shapes, so few
+    compiled programs), at least ``least``."""
+    k = max(0, n.bit_length() - 3)
+    return max(least, -(-n >> k) << k)
+
+
+class FragmentList(NamedTuple):
+    """The covered pixels and the primitives they show, found on the host (numpy, int32).
+
+    pix (N,) GL-order linear pixel indices, padded with H W; vis (Q,) the visible primitives,
+    sorted, padded with 0; prim (N,) each fragment's primitive as an index into ``vis``.
+    """
+
+    pix: np.ndarray
+    vis: np.ndarray
+    prim: np.ndarray
+
+
+def fragment_list(frags: Fragments) -> FragmentList:
+    """The `FragmentList` of rasterized fragments."""
     mask = np.asarray(frags.mask).reshape(-1)
     pix = np.flatnonzero(mask).astype(np.int32)
-    n = len(pix)
-    k = max(0, n.bit_length() - 3)
-    out = np.full(max(64, -(-n >> k) << k), mask.size, np.int32)
-    out[:n] = pix
+    prim = np.asarray(frags.prim).reshape(-1)[pix]
+    seen = np.zeros(frags.prims.valid.shape[0], bool)
+    seen[prim] = True
+    vis = np.flatnonzero(seen)
+    local = (np.cumsum(seen, dtype=np.int32) - 1)[prim]  # linear time, no sort
+    n, q = len(pix), len(vis)
+    out = FragmentList(np.full(_shape_count(n), mask.size, np.int32), np.zeros(_shape_count(q, 16), np.int32),
+                       np.zeros(_shape_count(n), np.int32))
+    out.pix[:n], out.vis[:q], out.prim[:n] = pix, vis, local
     return out
 
 
-def pixel_setup(frags: Fragments, pix) -> PixelSetup:
-    """`PixelSetup` for the fragment list ``pix`` (`fragment_list`)."""
+def pixel_setup(frags: Fragments, fl: FragmentList) -> PixelSetup:
+    """`PixelSetup` for the fragment list ``fl`` (`fragment_list`, as device arrays)."""
     pr = frags.prims
+    pix, vis, prim = fl
     h, w = frags.mask.shape
     valid = pix < h * w
     safe = jnp.where(valid, pix, 0)
     j, i = (safe // w).astype(jnp.int32), (safe % w).astype(jnp.int32)
-    prim = frags.prim.reshape(-1)[safe]
-    geom = fence(plane_geometry(pr.xs, pr.ys))  # once per primitive (`difflight.fp32.fence`)
-    wcoef = fence(jnp.stack(plane_from_geometry(geom, pr.oow), axis=-1))[prim]  # gathered once
+    xs, ys, oow, perm = (a[vis] for a in (pr.xs, pr.ys, pr.oow, pr.perm))
+    geom = fence(plane_geometry(xs, ys))  # once per primitive (`difflight.fp32.fence`)
+    wcoef = fence(jnp.stack(plane_from_geometry(geom, oow), axis=-1))[prim]  # gathered once
     q = plane_eval(tuple(wcoef[:, k] for k in range(3)), i, j)
     inv_w = jnp.float32(1.0) / jnp.where(valid, q, 1.0)
-    return PixelSetup(valid, pix.astype(jnp.int32), prim, i, j, inv_w, geom, pr.oow, pr.perm, frags.recipe,
+    return PixelSetup(valid, pix.astype(jnp.int32), prim, vis, i, j, inv_w, geom, oow, perm, frags.recipe,
                       frags.clip_tri)
 
 
 def _prim_corner_values(ps: PixelSetup, corner_attr, ntri: int):
-    """Varying values at every primitive's setup-order corners: (P, 3, C).
+    """Varying values at every visible primitive's setup-order corners: (Q, 3, C).
 
     corner_attr(tri_ids (N,)) -> (N, 3, C): the attribute at the three corners of triangles.
+    Primitive p < ntri is triangle p; primitive ntri + 7 s + k is triangle k of clipped slot
+    s's fan.
     """
-    vals = corner_attr(jnp.arange(ntri))
+    vals = corner_attr(jnp.minimum(ps.vis, ntri - 1))
     if ps.clip_tri.shape[0]:
-        fans = apply_recipe(ps.recipe, corner_attr(ps.clip_tri))  # (N, 7, 3, C)
-        vals = jnp.concatenate([vals, fans.reshape((-1,) + fans.shape[-2:])], axis=0)
+        fans = apply_recipe(ps.recipe, corner_attr(ps.clip_tri))  # (S, 7, 3, C)
+        fans = fans.reshape((-1,) + fans.shape[-2:])
+        fan = jnp.clip(ps.vis - ntri, 0, fans.shape[0] - 1)
+        vals = jnp.where((ps.vis >= ntri)[:, None, None], fans[fan], vals)
     return jnp.take_along_axis(vals, ps.perm[..., None], axis=1)
 
 
@@ -106,9 +136,9 @@ def interpolate_corners(ps: PixelSetup, corner_attr, ntri: int):
     As llvmpipe: per primitive, the plane of ``a/w`` (set up from the corners); per pixel,
     ``plane(a/w)(i, j) * (1 / plane(1/w)(i, j))``.
     """
-    vals = _prim_corner_values(ps, corner_attr, ntri)  # (P, 3, C)
-    a_w = fence(mul(jnp.swapaxes(vals, -1, -2), ps.oow[:, None, :]), ndim=2)  # (P, C, 3)
-    coef = fence(jnp.stack(plane_from_geometry(ps.geom[:, None, :], a_w), axis=-1), ndim=2)  # (P, C, 3), once per primitive
+    vals = _prim_corner_values(ps, corner_attr, ntri)  # (Q, 3, C)
+    a_w = fence(mul(jnp.swapaxes(vals, -1, -2), ps.oow[:, None, :]), ndim=2)  # (Q, C, 3)
+    coef = fence(jnp.stack(plane_from_geometry(ps.geom[:, None, :], a_w), axis=-1), ndim=2)  # (Q, C, 3), once per primitive
     coef = coef[ps.prim]  # (N, C, 3), one gather
     out = mul(plane_eval(tuple(coef[..., k] for k in range(3)), ps.i[..., None], ps.j[..., None]), ps.inv_w[..., None])
     return jnp.where(ps.valid[..., None], out, 0.0)
@@ -124,7 +154,7 @@ def to_pixels(values, ps: PixelSetup, shape, fill=0.0):
 def interpolate_attribute(attr, faces, frags: Fragments):
     """(V, C) per-vertex attribute -> (H, W, C) at each pixel (GL row order), as the driver
     interpolates a varying; 0 where nothing was drawn."""
-    ps = pixel_setup(frags, jnp.asarray(fragment_list(frags)))
+    ps = pixel_setup(frags, jax.device_put(fragment_list(frags)))
     return to_pixels(interpolate_corners(ps, lambda t: attr[faces[t]], faces.shape[0]), ps, frags.mask.shape)
 
 
@@ -154,12 +184,12 @@ def eye_space(vertices, normals, mv, nmat):
     return v4, normalize(mat_vec(nmat, normals))
 
 
-def surface(interp: str, vertices, normals, face_normals, faces, mv, nmat, frags: Fragments, pix) -> Surface:
+def surface(interp: str, vertices, normals, face_normals, faces, mv, nmat, frags: Fragments, fl: FragmentList) -> Surface:
     """Per-fragment (or per-vertex, for Gouraud) geometry for one interpolation model."""
     if interp not in INTERPS:
         raise ValueError(f"interp: expected one of {', '.join(INTERPS)}, got {interp!r}")
-    ps = pixel_setup(frags, pix)
-    nfrag = pix.shape[0]
+    ps = pixel_setup(frags, fl)
+    nfrag = fl.pix.shape[0]
     v4, n = eye_space(vertices, normals, mv, nmat)
     zeros = jnp.zeros((nfrag, 3), jnp.float32)
     if interp == "gouraud":

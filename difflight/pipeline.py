@@ -65,15 +65,15 @@ def rasterize_scene(scene: Scene) -> raster.Fragments:
 
 
 @functools.partial(jax.jit, static_argnames=("interp",))
-def _surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, pix):
-    return interp_mod.surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, pix)
+def _surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, fl):
+    return interp_mod.surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, fl)
 
 
 def fixed_of(scene: Scene, frags: raster.Fragments | None = None) -> Fixed:
     """Rasterize once and precompute the per-pixel geometry of the scene's interpolation model."""
     frags = rasterize_scene(scene) if frags is None else frags
-    pix = interp_mod.fragment_list(frags)
-    if pix[0] == scene.width * scene.height:
+    fl = interp_mod.fragment_list(frags)
+    if fl.pix[0] == scene.width * scene.height:
         warnings.warn(f"{scene.source}: nothing visible: the mesh covers no pixel "
                       "(check camera.eye, camera.target, camera.near/far and the mesh transform)", UserWarning, stacklevel=3)
     m = scene.mesh
@@ -81,7 +81,7 @@ def fixed_of(scene: Scene, frags: raster.Fragments | None = None) -> Fixed:
     face_normals = m.face_normals if interp == "flat" else np.zeros((0, 3), np.float32)  # only flat uses them
     surf = _surface(interp, jnp.asarray(m.vertices), jnp.asarray(m.normals), jnp.asarray(face_normals),
                     jnp.asarray(m.faces), jnp.asarray(scene.mv_matrix), jnp.asarray(scene.normal_matrix), frags,
-                    jnp.asarray(pix))
+                    jax.device_put(fl))
     return Fixed(surf, jnp.asarray(scene.view_matrix), jnp.asarray(scene.background, jnp.float32))
 
 
