@@ -70,37 +70,51 @@ def _shape_count(n: int, least: int = 64) -> int:
 
 
 class FragmentList(NamedTuple):
-    """The covered pixels and the primitives they show, found on the host (numpy, int32).
+    """The covered pixels and what they show, found on the host (numpy, int32).
 
     pix (N,) GL-order linear pixel indices, padded with H W; vis (Q,) the visible primitives,
-    sorted, padded with 0; prim (N,) each fragment's primitive as an index into ``vis``.
+    sorted, padded with 0; prim (N,) each fragment's primitive as an index into ``vis``;
+    verts (M,) the mesh vertices those primitives use (their triangles', and every clipped
+    triangle's), padded with 0; faces (T, 3) the mesh's triangles as indices into ``verts``
+    (0 where a vertex is not among them). The vertex stage runs on ``verts`` only.
     """
 
     pix: np.ndarray
     vis: np.ndarray
     prim: np.ndarray
+    verts: np.ndarray
+    faces: np.ndarray
 
 
-def fragment_list(frags: Fragments) -> FragmentList:
-    """The `FragmentList` of rasterized fragments."""
+def _mark(n: int, ids: np.ndarray):
+    """The sorted distinct ``ids`` (< n) and each id's rank among them, in linear time (no sort)."""
+    seen = np.zeros(n, bool)
+    seen[ids] = True
+    return np.flatnonzero(seen), np.maximum(np.cumsum(seen, dtype=np.int32) - 1, 0)
+
+
+def fragment_list(frags: Fragments, faces: np.ndarray) -> FragmentList:
+    """The `FragmentList` of rasterized fragments of the triangles ``faces`` (T, 3)."""
+    faces = np.asarray(faces)
     mask = np.asarray(frags.mask).reshape(-1)
     pix = np.flatnonzero(mask).astype(np.int32)
     prim = np.asarray(frags.prim).reshape(-1)[pix]
-    seen = np.zeros(frags.prims.valid.shape[0], bool)
-    seen[prim] = True
-    vis = np.flatnonzero(seen)
-    local = (np.cumsum(seen, dtype=np.int32) - 1)[prim]  # linear time, no sort
-    n, q = len(pix), len(vis)
+    vis, rank = _mark(frags.prims.valid.shape[0], prim)
+    ntri = len(faces)
+    tris = np.concatenate([vis[vis < ntri], np.asarray(frags.clip_tri)]).astype(np.int64)
+    verts, vrank = _mark(int(faces.max()) + 1 if faces.size else 1, faces[tris].reshape(-1))
+    n, q, m = len(pix), len(vis), len(verts)
     out = FragmentList(np.full(_shape_count(n), mask.size, np.int32), np.zeros(_shape_count(q, 16), np.int32),
-                       np.zeros(_shape_count(n), np.int32))
-    out.pix[:n], out.vis[:q], out.prim[:n] = pix, vis, local
+                       np.zeros(_shape_count(n), np.int32), np.zeros(_shape_count(m, 16), np.int32),
+                       vrank[faces].astype(np.int32))
+    out.pix[:n], out.vis[:q], out.prim[:n], out.verts[:m] = pix, vis, rank[prim], verts
     return out
 
 
 def pixel_setup(frags: Fragments, fl: FragmentList) -> PixelSetup:
     """`PixelSetup` for the fragment list ``fl`` (`fragment_list`, as device arrays)."""
     pr = frags.prims
-    pix, vis, prim = fl
+    pix, vis, prim = fl.pix, fl.vis, fl.prim
     h, w = frags.mask.shape
     valid = pix < h * w
     safe = jnp.where(valid, pix, 0)
@@ -154,7 +168,7 @@ def to_pixels(values, ps: PixelSetup, shape, fill=0.0):
 def interpolate_attribute(attr, faces, frags: Fragments):
     """(V, C) per-vertex attribute -> (H, W, C) at each pixel (GL row order), as the driver
     interpolates a varying; 0 where nothing was drawn."""
-    ps = pixel_setup(frags, jax.device_put(fragment_list(frags)))
+    ps = pixel_setup(frags, jax.device_put(fragment_list(frags, np.asarray(faces))))
     return to_pixels(interpolate_corners(ps, lambda t: attr[faces[t]], faces.shape[0]), ps, frags.mask.shape)
 
 
@@ -164,7 +178,9 @@ class Surface(NamedTuple):
     mask (H, W) bool coverage (GL row order). normal, position, view (N, 3): the unit eye-space
     normal, the eye-space position and the unit vector to the eye ``normalize(-p)`` per
     fragment (phong, flat; zeros for gouraud). vertex_normal, vertex_position, vertex_view
-    (V, 3): the same per vertex (gouraud). faces (F, 3); setup: `PixelSetup` (the fragments).
+    (M, 3): the same per vertex (gouraud), for the M vertices the visible primitives use
+    (`FragmentList.verts`). faces (F, 3) the triangles as indices into those; setup:
+    `PixelSetup` (the fragments).
     """
 
     mask: jax.Array
@@ -190,6 +206,8 @@ def surface(interp: str, vertices, normals, face_normals, faces, mv, nmat, frags
         raise ValueError(f"interp: expected one of {', '.join(INTERPS)}, got {interp!r}")
     ps = pixel_setup(frags, fl)
     nfrag = fl.pix.shape[0]
+    # the vertex stage for the vertices the visible primitives use; ``faces`` index into them
+    vertices, normals, faces = vertices[fl.verts], normals[fl.verts], fl.faces
     v4, n = eye_space(vertices, normals, mv, nmat)
     zeros = jnp.zeros((nfrag, 3), jnp.float32)
     if interp == "gouraud":

@@ -72,7 +72,7 @@ def _surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, fl
 def fixed_of(scene: Scene, frags: raster.Fragments | None = None) -> Fixed:
     """Rasterize once and precompute the per-pixel geometry of the scene's interpolation model."""
     frags = rasterize_scene(scene) if frags is None else frags
-    fl = interp_mod.fragment_list(frags)
+    fl = interp_mod.fragment_list(frags, scene.mesh.faces)
     if fl.pix[0] == scene.width * scene.height:
         warnings.warn(f"{scene.source}: nothing visible: the mesh covers no pixel "
                       "(check camera.eye, camera.target, camera.near/far and the mesh transform)", UserWarning, stacklevel=3)

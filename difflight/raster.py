@@ -245,14 +245,13 @@ def _window(pos, new_vertex, width, height):
     return (*out, oow)
 
 
-def _setup(pos, new_vertex, valid, width, height):
-    """(P, 3, 4) clip positions -> `Prims`."""
+def _setup(pos, win, valid, width, height):
+    """(P, 3, 4) clip positions and their window coordinates (P, 3, 4: x_w, y_w, z_w, 1/w) -> `Prims`."""
     w = pos[..., 3]
-    pos = jnp.where(valid[:, None, None], pos, jnp.array([0.0, 0.0, 0.0, 1.0], pos.dtype))
-    win = fence(jnp.stack(_window(pos, new_vertex, width, height), axis=-1), ndim=2)  # once, for every use below
     xw, yw, zw, oow = (win[..., k] for k in range(4))
-    X = jnp.round(xw * jnp.float32(ONE)).astype(jnp.int64)
-    Y = jnp.round(yw * jnp.float32(ONE)).astype(jnp.int64)
+    # snapped to 1/256 pixel; integers below 2^24, exact in float32, fenced there (int64 cannot be)
+    snap = fence(jnp.stack([jnp.round(xw * jnp.float32(ONE)), jnp.round(yw * jnp.float32(ONE))], axis=-1), ndim=2)
+    X, Y = snap[..., 0].astype(jnp.int64), snap[..., 1].astype(jnp.int64)
     area = (X[:, 1] - X[:, 0]) * (Y[:, 2] - Y[:, 0]) - (X[:, 2] - X[:, 0]) * (Y[:, 1] - Y[:, 0])
     ccw = area > 0
     # coverage: counter-clockwise order (swap 1 and 2 of clockwise triangles)
@@ -260,7 +259,8 @@ def _setup(pos, new_vertex, valid, width, height):
     X, Y = jnp.take_along_axis(X, cov, 1), jnp.take_along_axis(Y, cov, 1)
     # planes: llvmpipe sets a counter-clockwise triangle up as (v1, v0, v2), a clockwise one as is
     perm = jnp.where(ccw[:, None], jnp.array([1, 0, 2]), jnp.array([0, 1, 2])).astype(jnp.int32)
-    xs, ys, zs, oow = (jnp.take_along_axis(a, perm, 1) for a in (xw, yw, zw, oow))
+    setup = fence(jnp.take_along_axis(win, perm[..., None], 1), ndim=2)
+    xs, ys, zs, oow = (setup[..., k] for k in range(4))
     i0 = (jnp.min(X, 1) - HALF + ONE - 1) // ONE
     i1 = (jnp.max(X, 1) - HALF) // ONE
     j0 = (jnp.min(Y, 1) - HALF + ONE - 1) // ONE
@@ -276,10 +276,20 @@ def _setup(pos, new_vertex, valid, width, height):
 @functools.partial(jax.jit, static_argnames=("width", "height"))
 def _setup_all(clip, faces, direct, cl_pos, recipe: ClipRecipe, *, width, height):
     tri_pos = clip[faces]  # (T, 3, 4)
-    pos = jnp.concatenate([tri_pos, cl_pos.reshape(-1, 3, 4)], axis=0)
-    new = jnp.concatenate([jnp.zeros(tri_pos.shape[:2], bool), recipe.new_vertex.reshape(-1, 3)], axis=0)
+    cl_pos = cl_pos.reshape(-1, 3, 4)
+    pos = jnp.concatenate([tri_pos, cl_pos], axis=0)
     valid = jnp.concatenate([direct, recipe.valid.reshape(-1)], axis=0)
-    return _setup(pos, new, valid, width, height)
+    unit = jnp.array([0.0, 0.0, 0.0, 1.0], clip.dtype)  # what an invalid primitive is set up from
+
+    def window(p, new):
+        return fence(jnp.stack(_window(p, new, width, height), axis=-1))  # once, for every use
+
+    # a mesh vertex's window position is the same in every triangle: computed once per vertex
+    tri_win = window(clip, jnp.zeros(clip.shape[:1], bool))[faces]
+    cl_win = window(jnp.where(recipe.valid.reshape(-1)[:, None, None], cl_pos, unit), recipe.new_vertex.reshape(-1, 3))
+    unit_win = window(unit[None], jnp.zeros((1,), bool))[0]
+    win = jnp.where(valid[:, None, None], jnp.concatenate([tri_win, cl_win], axis=0), unit_win)
+    return _setup(jnp.where(valid[:, None, None], pos, unit), win, valid, width, height)
 
 
 # --- planes: depth and attributes, as llvmpipe sets them up and evaluates them ------------------
