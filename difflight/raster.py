@@ -33,10 +33,13 @@ The rules (DESIGN.md, "Rasterization rules"):
 * Barycentrics: screen-space weights from the exact edge functions, made perspective-correct
   with ``1/w``: ``b'_i = (b_i / w_i) / sum_j (b_j / w_j)``.
 
-Cost: each triangle is tested only against the pixels of its own bounding box. Triangles are
-grouped on the host by the power-of-two size of their box, and each group is one compiled
-kernel over windows of that size (padded group sizes are powers of two too, so a turning mesh
-reuses the compiled kernels). Work follows triangles + covered pixels, not triangles x pixels.
+Cost: each triangle is tested only against the pixels of its own bounding box, and a large
+box is cut into 8x8 tiles of which only those the triangle can reach are kept (`TILE`). The
+jobs are grouped on the host by the power-of-two size of their box, and each group is one
+compiled kernel over boxes of that size (group sizes are padded to m 2^k, m in 4..8, so a
+turning mesh reuses the compiled kernels). Work follows triangles + covered pixels, not
+triangles x pixels. Barycentrics and depth per pixel (`Fragments.bary`, `.depth`) are
+computed on use only: shading interpolates with the driver's planes instead.
 """
 
 from __future__ import annotations
