@@ -64,3 +64,15 @@ def uniforms(scene: Scene, params: dict | None = None) -> dict[str, np.ndarray]:
     if "light_position" in p:
         u["uPointLightLocation"] = p["light_position"]
     return u
+
+
+def vertex_data(scene: Scene, interp: str | None = None):
+    """The vertex buffers the programs draw from: (interleaved position + normal float32 (n, 6),
+    int32 index buffer (T, 3), or None for ``flat``, whose vertices are unwelded and carry their
+    face's normal). ``interp`` defaults to the scene's."""
+    m = scene.mesh
+    if (interp or scene.material.interp) == "flat":
+        pos = m.vertices[m.faces].reshape(-1, 3)
+        nrm = np.repeat(m.face_normals, 3, axis=0)
+        return np.concatenate([pos, nrm], 1).astype(np.float32), None
+    return np.concatenate([m.vertices, m.normals], 1).astype(np.float32), m.faces.astype(np.int32)

@@ -37,10 +37,7 @@ def _unorm8(x):
 
 def to_unorm8(image) -> np.ndarray:
     """(H, W, C) float in [0, 1] -> uint8 by clamping and rounding to nearest (half to even), ``round(255 x)``."""
-    if isinstance(image, jax.Array):
-        return np.asarray(_unorm8(image))
-    x = np.clip(np.asarray(image, np.float32), 0.0, 1.0) * np.float32(255.0)
-    return np.rint(x).astype(np.uint8)
+    return np.array(_unorm8(jnp.asarray(image)))  # a writable copy, as numpy callers expect
 
 
 def write_png(path: str | os.PathLike, image) -> str:

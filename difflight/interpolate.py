@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .fp32 import fence, mat_vec, mul, normalize
-from .raster import ClipRecipe, Fragments, apply_recipe, plane_eval, plane_from_geometry, plane_geometry
+from .raster import ClipRecipe, Fragments, _shape_count, apply_recipe, plane_eval, plane_from_geometry, plane_geometry
 
 INTERPS = ("gouraud", "phong", "flat")
 
@@ -60,13 +60,6 @@ class PixelSetup(NamedTuple):
     perm: jax.Array
     recipe: ClipRecipe
     clip_tri: jax.Array
-
-
-def _shape_count(n: int, least: int = 64) -> int:
-    """``n`` rounded up to m 2^k, m in 4..8 (at most 25% padding; few distinct shapes, so few
-    compiled programs), at least ``least``."""
-    k = max(0, n.bit_length() - 3)
-    return max(least, -(-n >> k) << k)
 
 
 class FragmentList(NamedTuple):
@@ -104,8 +97,8 @@ def fragment_list(frags: Fragments, faces: np.ndarray) -> FragmentList:
     tris = np.concatenate([vis[vis < ntri], np.asarray(frags.clip_tri)]).astype(np.int64)
     verts, vrank = _mark(int(faces.max()) + 1 if faces.size else 1, faces[tris].reshape(-1))
     n, q, m = len(pix), len(vis), len(verts)
-    out = FragmentList(np.full(_shape_count(n), mask.size, np.int32), np.zeros(_shape_count(q, 16), np.int32),
-                       np.zeros(_shape_count(n), np.int32), np.zeros(_shape_count(m, 16), np.int32),
+    out = FragmentList(np.full(_shape_count(n, 64), mask.size, np.int32), np.zeros(_shape_count(q, 16), np.int32),
+                       np.zeros(_shape_count(n, 64), np.int32), np.zeros(_shape_count(m, 16), np.int32),
                        vrank[faces].astype(np.int32))
     out.pix[:n], out.vis[:q], out.prim[:n], out.verts[:m] = pix, vis, rank[prim], verts
     return out

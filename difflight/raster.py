@@ -248,9 +248,8 @@ def _window(pos, new_vertex, width, height):
     return (*out, oow)
 
 
-def _setup(pos, win, valid, width, height):
-    """(P, 3, 4) clip positions and their window coordinates (P, 3, 4: x_w, y_w, z_w, 1/w) -> `Prims`."""
-    w = pos[..., 3]
+def _setup(w, win, valid, width, height):
+    """(P, 3) clip-space w and the window coordinates (P, 3, 4: x_w, y_w, z_w, 1/w) of the corners -> `Prims`."""
     xw, yw, zw, oow = (win[..., k] for k in range(4))
     # snapped to 1/256 pixel; integers below 2^24, exact in float32, fenced there (int64 cannot be)
     snap = fence(jnp.stack([jnp.round(xw * jnp.float32(ONE)), jnp.round(yw * jnp.float32(ONE))], axis=-1), ndim=2)
@@ -278,9 +277,8 @@ def _setup(pos, win, valid, width, height):
 
 @functools.partial(jax.jit, static_argnames=("width", "height"))
 def _setup_all(clip, faces, direct, cl_pos, recipe: ClipRecipe, *, width, height):
-    tri_pos = clip[faces]  # (T, 3, 4)
     cl_pos = cl_pos.reshape(-1, 3, 4)
-    pos = jnp.concatenate([tri_pos, cl_pos], axis=0)
+    w = jnp.concatenate([clip[faces][..., 3], cl_pos[..., 3]], axis=0)
     valid = jnp.concatenate([direct, recipe.valid.reshape(-1)], axis=0)
     unit = jnp.array([0.0, 0.0, 0.0, 1.0], clip.dtype)  # what an invalid primitive is set up from
 
@@ -289,10 +287,10 @@ def _setup_all(clip, faces, direct, cl_pos, recipe: ClipRecipe, *, width, height
 
     # a mesh vertex's window position is the same in every triangle: computed once per vertex
     tri_win = window(clip, jnp.zeros(clip.shape[:1], bool))[faces]
-    cl_win = window(jnp.where(recipe.valid.reshape(-1)[:, None, None], cl_pos, unit), recipe.new_vertex.reshape(-1, 3))
+    cl_win = window(cl_pos, recipe.new_vertex.reshape(-1, 3))
     unit_win = window(unit[None], jnp.zeros((1,), bool))[0]
     win = jnp.where(valid[:, None, None], jnp.concatenate([tri_win, cl_win], axis=0), unit_win)
-    return _setup(jnp.where(valid[:, None, None], pos, unit), win, valid, width, height)
+    return _setup(w, win, valid, width, height)
 
 
 # --- planes: depth and attributes, as llvmpipe sets them up and evaluates them ------------------
@@ -431,11 +429,11 @@ class Fragments(NamedTuple):
 
     @property
     def bary(self) -> jax.Array:
-        return _bary_depth(self)[0]
+        return _per_pixel(self, "bary")
 
     @property
     def depth(self) -> jax.Array:
-        return _bary_depth(self)[1]
+        return _per_pixel(self, "depth")
 
 
 def _screen_weights(xs, ys, px, py):
@@ -450,8 +448,8 @@ def _screen_weights(xs, ys, px, py):
     return jnp.stack([e(1, 2) / area, e(2, 0) / area, e(0, 1) / area], -1)
 
 
-@jax.jit
-def _bary_depth_jit(frags: Fragments):
+@functools.partial(jax.jit, static_argnames=("what",))
+def _per_pixel_jit(frags: Fragments, what: str):
     mask, prims, recipe, clip_tri = frags.mask.reshape(-1), frags.prims, frags.recipe, frags.clip_tri
     prim = frags.prim.reshape(-1)
     height, width = frags.mask.shape
@@ -472,13 +470,15 @@ def _bary_depth_jit(frags: Fragments):
         cb = jnp.take_along_axis(fan_bary[fan], perm[..., None], axis=1)  # setup order
         bary = jnp.where((prim >= ntri)[:, None], jnp.einsum("pk,pkv->pv", b, cb.astype(jnp.float64)), bary)
     shape = (height, width)
-    return (jnp.where(mask[:, None], bary, 0.0).astype(jnp.float32).reshape(shape + (3,)),
-            jnp.where(mask, depth, 1.0).astype(jnp.float32).reshape(shape))
+    if what == "depth":  # only the one asked for is compiled and computed
+        return jnp.where(mask, depth, 1.0).astype(jnp.float32).reshape(shape)
+    return jnp.where(mask[:, None], bary, 0.0).astype(jnp.float32).reshape(shape + (3,))
 
 
-def _bary_depth(frags: Fragments):
+def _per_pixel(frags: Fragments, what: str):
+    """``Fragments.bary`` or ``.depth``, computed on use."""
     with jax.enable_x64(True):
-        return _bary_depth_jit(frags)
+        return _per_pixel_jit(frags, what)
 
 
 @functools.partial(jax.jit, static_argnames=("width", "height", "ntri"))
@@ -529,10 +529,11 @@ def _prepare(clip, faces, direct, cl_ids, cl_mask, *, width, height):
 TILE = 8
 
 
-def _shape_count(n: int) -> int:
-    """``n`` rounded up to a size m 2^k with m in 4..8: at most 25% padding, few distinct shapes."""
+def _shape_count(n: int, least: int = 1) -> int:
+    """``n`` rounded up to a size m 2^k with m in 4..8 (at most 25% padding, few distinct shapes,
+    so few compiled programs), at least ``least``."""
     k = max(0, n.bit_length() - 3)
-    return max(1, -(-n >> k) << k)
+    return max(least, -(-n >> k) << k)
 
 
 def _tiles(bbox: np.ndarray, X: np.ndarray, Y: np.ndarray, ids: np.ndarray):

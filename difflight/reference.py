@@ -14,7 +14,7 @@ import functools
 
 import numpy as np
 
-from .glsl import program_sources, uniforms
+from .glsl import program_sources, uniforms, vertex_data
 from .scene import Scene
 
 
@@ -49,16 +49,6 @@ def _program(model: str, interp: str, light: str):
     return context().program(vertex_shader=vs, fragment_shader=fs)
 
 
-def _vertex_data(scene: Scene):
-    """Interleaved position+normal float32 data and the index buffer (None for flat: unwelded)."""
-    m = scene.mesh
-    if scene.material.interp == "flat":
-        pos = m.vertices[m.faces].reshape(-1, 3)
-        nrm = np.repeat(m.face_normals, 3, axis=0)
-        return np.concatenate([pos, nrm], 1).astype(np.float32), None
-    return np.concatenate([m.vertices, m.normals], 1).astype(np.float32), m.faces.astype(np.int32)
-
-
 def render_rgba(scene: Scene, params: dict | None = None, float32: bool = False) -> np.ndarray:
     """Draw the scene on the GL driver: (H, W, 4) uint8, top row first; alpha 255 where covered.
 
@@ -73,7 +63,7 @@ def render_rgba(scene: Scene, params: dict | None = None, float32: bool = False)
     for name, value in uniforms(scene, params).items():
         if name in prog:
             prog[name].write(np.ascontiguousarray(value, np.float32).tobytes())
-    data, index = _vertex_data(scene)
+    data, index = vertex_data(scene)
     w, h = scene.size
     vbo = ctx.buffer(data.tobytes())
     ibo = ctx.buffer(index.tobytes()) if index is not None else None

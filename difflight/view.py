@@ -32,7 +32,7 @@ from importlib import resources
 import numpy as np
 
 from .errors import InputError
-from .glsl import program_sources, uniforms
+from .glsl import program_sources, uniforms, vertex_data
 from .interpolate import INTERPS
 from .reflect import MODELS
 from .scene import LIGHT_KINDS, PRESETS, Scene, preset
@@ -54,16 +54,6 @@ def _b64(a: np.ndarray, dtype) -> str:
 def _floats(a) -> list:
     """float32 values as JSON numbers: the float64 nearest a float32 is that float32, so they round-trip exactly."""
     return np.asarray(a, np.float32).astype(np.float64).ravel().tolist()
-
-
-def vertex_data(scene: Scene, interp: str):
-    """The reference's vertex layout for ``interp``: (interleaved position+normal float32, index or None)."""
-    m = scene.mesh
-    if interp == "flat":
-        pos = m.vertices[m.faces].reshape(-1, 3)
-        nrm = np.repeat(m.face_normals, 3, axis=0)
-        return np.concatenate([pos, nrm], 1).astype(np.float32), None
-    return np.concatenate([m.vertices, m.normals], 1).astype(np.float32), m.faces.astype(np.uint32)
 
 
 def scene_payload(scene: Scene, page: str | None = None) -> dict:

@@ -182,23 +182,22 @@ def test_options_take_effect(capsys, scene_file, out_dir, argv, override, baseli
     assert not np.array_equal(img, expected_png(base.with_overrides(**baseline)))
 
 
-def test_color_red_gives_no_green_or_blue(capsys, scene_file, out_dir):
-    out = out_dir / "red.png"
-    rc, _, err = run(capsys, "render", scene_file, "-o", out, "--color", "1,0,0", "--ambient", "0")
+def render_with(capsys, scene_file, out, *argv):
+    """``difflight render SCENE -o OUT ARGV`` succeeds: (the image, the scene's coverage)."""
+    rc, _, err = run(capsys, "render", scene_file, "-o", out, *argv)
     assert rc == 0, err
-    img = read(out)
-    cov = dl.coverage(dl.load_scene(scene_file))
+    return read(out), dl.coverage(dl.load_scene(scene_file))
+
+
+def test_color_red_gives_no_green_or_blue(capsys, scene_file, out_dir):
+    img, cov = render_with(capsys, scene_file, out_dir / "red.png", "--color", "1,0,0", "--ambient", "0")
     assert np.all(img[cov][:, 1:] == 0)
     assert img[cov][:, 0].max() > 100
     assert np.all(img[~cov] == 0)
 
 
 def test_one_number_ambient_is_grey(capsys, scene_file, out_dir):
-    out = out_dir / "grey.png"
-    rc, _, err = run(capsys, "render", scene_file, "-o", out, "--ambient", "0.5", "--color", "0,0,0")
-    assert rc == 0, err
-    img = read(out)
-    cov = dl.coverage(dl.load_scene(scene_file))
+    img, cov = render_with(capsys, scene_file, out_dir / "grey.png", "--ambient", "0.5", "--color", "0,0,0")
     assert np.all(img[cov] == 128)
 
 
