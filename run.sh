@@ -13,7 +13,8 @@ DEB_PACKAGES=(python3 python3-venv python3-pip libegl1 libegl-mesa0 libgl1-mesa-
 
 need=()
 for p in "${DEB_PACKAGES[@]}"; do
-  dpkg -s "$p" >/dev/null 2>&1 || need+=("$p")
+  # installed, not merely known to dpkg (a removed package keeps "deinstall ok config-files")
+  [ "$(dpkg-query -W -f='${Status}' "$p" 2>/dev/null)" = "install ok installed" ] || need+=("$p")
 done
 if [ ${#need[@]} -gt 0 ]; then
   SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO="sudo"
