@@ -227,6 +227,9 @@ class Prims(NamedTuple):
     perm: jax.Array  # (P, 3) int32 setup corner -> prim corner
     zplane: jax.Array  # (P, 3) float32 the depth plane (z0, dzdx, dzdy) as llvmpipe sets it up
     bbox: jax.Array  # (P, 4) int32 sample box i0, i1, j0, j1 (inclusive)
+    cover: jax.Array  # (P, 12) float64 what `_cover` needs per sample: `_edge_table`, then zplane
+    job: jax.Array  # (P, 5) float32 the primitive's box as one job (`_job_rows`)
+    job_class: jax.Array  # (P,) int8 its class (`AREAS`), len(AREAS) if cut into tiles, -1 if not drawn
     valid: jax.Array  # (P,) bool
 
 
@@ -272,7 +275,13 @@ def _setup(w, win, valid, width, height):
     valid = valid & (area != 0) & (i1 >= i0) & (j1 >= j0) & jnp.all(w > 0, axis=1)
     bbox = jnp.stack([i0, i1, j0, j1], axis=1).astype(jnp.int32)
     zplane = jnp.stack(plane_coefficients(xs, ys, zs), axis=-1)
-    return Prims(X, Y, xs, ys, oow, perm, zplane, bbox, valid)
+    cover = jnp.concatenate([_edge_table(X, Y), zplane.astype(jnp.float64)], axis=1)
+    w, h = i1 - i0 + 1, j1 - j0 + 1
+    n = jnp.where(valid, w * h, 0)
+    job_class = jnp.where(n > TILE * TILE, len(AREAS), jnp.asarray(_CLASS)[jnp.minimum(n, TILE * TILE)])
+    job_class = jnp.where(valid, job_class, -1).astype(jnp.int8)
+    job = _job_rows(i0, j0, jnp.maximum(w, 1), h)
+    return Prims(X, Y, xs, ys, oow, perm, zplane, bbox, cover, job, job_class, valid)
 
 
 @functools.partial(jax.jit, static_argnames=("width", "height"))
@@ -358,46 +367,59 @@ def _tie_bias(X, Y):
     return out
 
 
+def _edge_table(X, Y):
+    """(P, 9) float64: per edge (v1->v2, v2->v0, v0->v1), its edge function plus tie bias at the
+    sample of pixel (0, 0), and its steps per pixel in i and in j.
+
+    The edge function at pixel (i, j) is then ``e00 + i de_di + j de_dj``: linear, and every
+    term an integer below 2^40, so exact in float64 (which vectorizes; int64 products do not).
+    """
+    out = []
+    for (a, b), bias in zip(((1, 2), (2, 0), (0, 1)), _tie_bias(X, Y)):
+        dx, dy = X[..., b] - X[..., a], Y[..., b] - Y[..., a]
+        e00 = dx * (HALF - Y[..., a]) - dy * (HALF - X[..., a]) + bias
+        out += [e00, -dy * ONE, dx * ONE]
+    return jnp.stack(out, axis=-1).astype(jnp.float64)
+
+
 def _depth_key(z):
     """Window z -> the 24-bit depth buffer value: round-half-even of fp32(z * (2^24 - 1))."""
     return jnp.round(mul(jnp.clip(z, 0.0, 1.0), jnp.full(z.shape, DEPTH_MAX, jnp.float32))).astype(jnp.int64)
 
 
 @functools.partial(jax.jit, static_argnames=("area", "width", "height"), donate_argnames=("buf",))
-def _cover(buf, prims: Prims, order, idx, box, *, area: int, width: int, height: int):
+def _cover(buf, table, order, idx, box, *, area: int, width: int, height: int):
     """Depth-test the jobs ``idx`` (nchunks, n) into ``buf``.
 
-    A job is a primitive and a box of samples inside its bounding box, ``box`` (nchunks, n, 3):
-    the box's first pixel (i0, j0) and ``log2`` of its row pitch; sample k of the job is
-    (i0 + k mod pitch, j0 + k div pitch), ``area`` samples in all. Samples outside the
-    primitive's bounding box (the row padding, the rows past its last) are dropped.
+    ``table`` (P, 12) is `Prims.cover`, ``order`` (P,) the primitives' draw order. A job is a
+    primitive and a box of samples inside its bounding box, ``box`` (nchunks, n, 5)
+    float32: the box's first pixel (i0, j0), its width w, ``1/w`` and the number of samples to
+    draw (w h; 0 for padding); sample k of the job is pixel (i0 + k mod w, j0 + k div w), for
+    k below that number. ``k div w`` is ``floor((k + 1/2) (1/w))``, exact for k < 2^12: its
+    distance to an integer, at least 1/(2w), dwarfs the rounding error. The edge functions
+    are evaluated exactly in float64 (`_edge_table`).
     """
-    k = jnp.arange(area, dtype=jnp.int32)[None, :]
+    f64, f32 = jnp.float64, jnp.float32
+    kf = jnp.arange(area, dtype=f32)[None, :]
 
     def step(buf, job):
         ids, bx = job
-        ok = ids >= 0
-        ids = jnp.where(ok, ids, 0)
-        X, Y, bb = prims.X[ids], prims.Y[ids], prims.bbox[ids]
-        ok = ok & prims.valid[ids]
-        shift = bx[:, 2:3]
-        pi = bx[:, 0:1] + (k & ((1 << shift) - 1))  # (n, area)
-        pj = bx[:, 1:2] + (k >> shift)
-        inside = ok[:, None] & (pi <= bb[:, 1:2]) & (pj <= bb[:, 3:4])
-        px = pi.astype(jnp.int64) * ONE + HALF
-        py = pj.astype(jnp.int64) * ONE + HALF
-        Xb, Yb = X[:, None, :], Y[:, None, :]
-        e0, e1, e2 = _edges(Xb, Yb, px, py)
-        b0, b1, b2 = _tie_bias(Xb, Yb)
-        inside = inside & (e0 + b0 >= 0) & (e1 + b1 >= 0) & (e2 + b2 >= 0)
-        zp = prims.zplane[ids]
-        z = plane_eval((zp[:, 0:1], zp[:, 1:2], zp[:, 2:3]), pi, pj)
+        tab = table[jnp.maximum(ids, 0)]  # (n, 12)
+        col = lambda v, c: v[:, c:c + 1]  # noqa: E731
+        dj = jnp.floor((kf + 0.5) * col(bx, 3))  # (n, area): k div w, exact
+        di = kf - dj * col(bx, 2)
+        pi, pj = col(bx, 0) + di, col(bx, 1) + dj  # pixel indices, exact in float32
+        inside = kf < col(bx, 4)
+        fi, fj = pi.astype(f64), pj.astype(f64)
+        for m in range(3):
+            inside = inside & (col(tab, 3 * m) + fi * col(tab, 3 * m + 1) + fj * col(tab, 3 * m + 2) >= 0)
+        z = plane_eval(tuple(col(tab, c).astype(f32) for c in (9, 10, 11)), pi, pj)
         d = _depth_key(z)
         inside = inside & (d < DEPTH_MAX)  # LESS against the cleared depth 1.0
         # a sample that is not drawn scatters the empty key (a no-op for min) to wherever its
         # index points: the index needs no coverage or depth, which XLA would compute twice
-        key = jnp.where(inside, (d << 32) | order[ids][:, None].astype(jnp.int64), _EMPTY)
-        pix = pj * width + pi
+        key = jnp.where(inside, (d << 32) | order[jnp.maximum(ids, 0)][:, None], _EMPTY)
+        pix = pj.astype(jnp.int32) * width + pi.astype(jnp.int32)
         return buf.at[pix.reshape(-1)].min(key.reshape(-1), mode="drop"), None
 
     buf, _ = lax.scan(step, buf, (idx, box))
@@ -560,27 +582,54 @@ def _tiles(bbox: np.ndarray, X: np.ndarray, Y: np.ndarray, ids: np.ndarray):
     return pid[keep], np.stack([i0, i1, j0, j1], 1)[keep]
 
 
-def _jobs(bbox: np.ndarray, valid: np.ndarray, prims: "Prims"):
-    """[(area, prim ids (J,), boxes (J, 3) = i0, j0, log2 pitch)] for the valid primitives."""
-    ids = np.flatnonzero(valid).astype(np.int32)
-    b = bbox[ids].astype(np.int64)
-    big = (b[:, 1] - b[:, 0] + 1) * (b[:, 3] - b[:, 2] + 1) > TILE * TILE
-    pid, box = ids[~big], b[~big]
-    if big.any():
-        tp, tb = _tiles(bbox, np.asarray(prims.X), np.asarray(prims.Y), ids[big])
-        pid, box = np.concatenate([pid, tp]), np.concatenate([box, tb])
-    w, h = box[:, 1] - box[:, 0] + 1, box[:, 3] - box[:, 2] + 1
-    shift = np.ceil(np.log2(w) - 1e-9).astype(np.int64)
-    level = np.ceil(np.log2((h << shift)) - 1e-9).astype(np.int64)
-    srt = np.argsort(level, kind="stable")
-    levels, starts = np.unique(level[srt], return_index=True)
-    ends = np.append(starts[1:], len(srt))
-    out = []
-    for lv, s, e in zip(levels, starts, ends):
-        sel = srt[s:e]
-        jb = np.stack([box[sel, 0], box[sel, 2], shift[sel]], 1).astype(np.int32)
-        out.append((1 << int(lv), pid[sel].astype(np.int32), jb))
-    return out
+def _area_class(n: np.ndarray) -> np.ndarray:
+    """Samples per job, rounded up to 4, 6, 8, 12, 16, ... (3 2^k or 4 2^k): at most 41% padding
+    (about 10% on average), and few compiled kernels."""
+    n = np.maximum(n, 4)
+    k = np.maximum(0, np.ceil(np.log2(n) - 1e-9).astype(np.int64) - 2)
+    return -(-n >> k) << k  # (n > 4: 3 or 4) times 2^k
+
+
+# A job's class by its number of samples (at most TILE^2): the index of its `_area_class`
+AREAS = np.unique(_area_class(np.arange(TILE * TILE + 1)))
+_CLASS = np.searchsorted(AREAS, _area_class(np.arange(TILE * TILE + 1))).astype(np.int8)
+
+
+def _job_rows(i0, j0, w, h):
+    """(J, 5) float32 job rows (i0, j0, w, 1/w, w h) as `_cover` reads them (numpy or traced)."""
+    xp = np if isinstance(w, np.ndarray) else jnp
+    f = [xp.asarray(v).astype(np.float32) for v in (i0, j0, w, w * h)]
+    return xp.stack([f[0], f[1], f[2], np.float32(1.0) / f[2], f[3]], axis=1)
+
+
+def _jobs(prims: "Prims", job_class: np.ndarray):
+    """[(area, prim ids (J,), job rows (J, 5))]: the valid primitives' jobs, grouped by class.
+
+    ``job_class`` (P,) int8 is each primitive's class (`Prims.job_class`): -1 where it draws
+    nothing, `len(AREAS)` where its box is cut into tiles. Grouping sorts these small ints (a
+    radix sort); the tiles of the few large primitives are found here.
+    """
+    ncls = len(AREAS)
+    ids = np.flatnonzero(job_class >= 0).astype(np.int32)
+    cls = job_class[ids]
+    srt = np.argsort(cls, kind="stable")
+    counts = np.bincount(cls, minlength=ncls + 1)
+    ends = np.cumsum(counts)
+    rows = np.asarray(prims.job) if counts[:ncls].any() else None
+    out = {}
+    for c in np.flatnonzero(counts[:ncls]):
+        sel = ids[srt[ends[c] - counts[c]: ends[c]]]
+        out[c] = [(sel, rows[sel])]
+    if counts[ncls]:
+        big = ids[srt[ends[ncls] - counts[ncls]:]]
+        tp, tb = _tiles(np.asarray(prims.bbox), np.asarray(prims.X), np.asarray(prims.Y), big)
+        w, h = tb[:, 1] - tb[:, 0] + 1, tb[:, 3] - tb[:, 2] + 1
+        tc = _CLASS[w * h]
+        rows = _job_rows(tb[:, 0], tb[:, 2], w, h)
+        for c in np.unique(tc):
+            out.setdefault(c, []).append((tp[tc == c], rows[tc == c]))
+    return [(int(AREAS[c]), np.concatenate([p for p, _ in out[c]]), np.concatenate([r for _, r in out[c]]))
+            for c in sorted(out)]
 
 
 # Peak memory of rasterizing and shading, measured (experiments/bench.py): about 300 bytes per
@@ -638,15 +687,15 @@ def rasterize(clip, faces, width: int, height: int) -> Fragments:
         padded = _pad(cl_ids, ncl)
         cl_mask = np.where(padded >= 0, tri_mask[np.maximum(padded, 0)], 0).astype(np.int32)
         recipe, prims, order = _prepare(clip_np, faces_np, ~culled & ~needs, padded, cl_mask, width=width, height=height)
-        bbox, valid = jax.device_get((prims.bbox, prims.valid))
+        job_class = np.asarray(prims.job_class)
         buf = jax.device_put(np.full(width * height, _EMPTY, np.int64))
-        if valid.any():
-            for area, ids, box in _jobs(bbox, valid, prims):
-                nchunks = -(-len(ids) * area // _CHUNK)  # steps of at most _CHUNK samples
-                n = _shape_count(-(-len(ids) // nchunks))
-                grid = _pad(ids, n * nchunks).reshape(nchunks, n)
-                boxes = np.zeros((n * nchunks, 3), np.int32)
-                boxes[: len(box)] = box
-                buf = _cover(buf, prims, order, grid, boxes.reshape(nchunks, n, 3), area=area, width=width, height=height)
+        for area, ids, box in _jobs(prims, job_class):
+            nchunks = -(-len(ids) * area // _CHUNK)  # steps of at most _CHUNK samples
+            n = _shape_count(-(-len(ids) // nchunks))
+            grid = _pad(ids, n * nchunks).reshape(nchunks, n)
+            boxes = np.zeros((n * nchunks, 5), np.float32)
+            boxes[:, 2:4] = 1.0  # padding: a 1-wide box of no samples
+            boxes[: len(box)] = box
+            buf = _cover(buf, prims.cover, order, grid, boxes.reshape(nchunks, n, 5), area=area, width=width, height=height)
         tri, mask, prim = _resolve(buf, clip_slot, width=width, height=height, ntri=ntri)
         return Fragments(tri, mask, prim, prims, recipe, jnp.asarray(np.maximum(padded, 0)))
