@@ -13,14 +13,14 @@ LLVM 15, x86-64 with FMA) by drawing points into a float32 target and reading th
 * ``pow(x, y) = exp2(log2(x) * y)`` with Mesa's polynomial ``log2`` (degree 4) and ``exp2``
   (degree 5) approximations (gallivm ``lp_bld_arit.c``).
 
-XLA's CPU backend always contracts ``a * b + c`` into an FMA, so a plain float32 ``a * b`` is
-not enough: `mul` forms the exact product in float64 and rounds it to float32 with
-`lax.reduce_precision` (integer operations LLVM cannot fuse through); `fma` emulates a true FMA
-in float64; division and sqrt are done in
-float64 and rounded once (correctly rounded, and XLA cannot turn ``1/sqrt`` into an
-approximate rsqrt). x64 is enabled locally; inputs and results are float32. Everything is
-differentiable; `normalize` of a zero vector and `safe_pow` at a base <= 0 return 0 with
-finite gradients (the double-``where`` pattern).
+XLA's CPU backend contracts ``a * b + c`` into an FMA wherever the CPU has one, and its
+algebraic simplifier turns ``1 / sqrt(x)`` into an approximate ``rsqrt``; so a plain float32
+``a * b`` or ``1 / sqrt(x)`` is not enough. `mul`, `div` and `sqrt` compute in float32 and pass
+their result through `_keep`, a select that changes no value but that neither LLVM's
+contraction nor XLA's rewrites look through. `fma` emulates a true FMA in float64 (under a
+local x64 switch), so it is fused whatever the CPU. Inputs and results are float32.
+Everything is differentiable; `normalize` of a zero vector and `safe_pow` at a base <= 0
+return 0 with finite gradients (the double-``where`` pattern).
 """
 
 from __future__ import annotations
@@ -59,17 +59,22 @@ def plain_arithmetic():
         _PLAIN[0] = False
 
 
-# The four primitives below compute their value in float64 (under a local x64 switch) and
-# round it once to float32. Their derivatives are plain float32 expressions (custom JVPs), so
-# that no float64 value reaches a linearized or transposed computation that JAX evaluates
-# later, outside the x64 switch (optimistix's Jacobian operators, reverse mode).
+# The four primitives below round as the driver does. Their derivatives are plain float32
+# expressions (custom JVPs): the barrier is not needed there, and `fma`'s float64 must not
+# reach a linearized or transposed computation that JAX evaluates later, outside the x64
+# switch (optimistix's Jacobian operators, reverse mode).
+
+
+def _keep(x):
+    """``x``, unchanged (a NaN stays a NaN), behind a select that keeps it a value of its own:
+    LLVM does not contract a product behind it into a following add, and XLA does not rewrite
+    ``1 / sqrt`` through it. Checked bit for bit against numpy by ``tests/test_reflect.py``."""
+    return jnp.where(jnp.isnan(x), jnp.float32(jnp.nan), x)
 
 
 @jax.custom_jvp
 def _mul(a, b):
-    with jax.enable_x64(True):
-        p = a.astype(f64) * b.astype(f64)
-        return lax.reduce_precision(p, exponent_bits=8, mantissa_bits=23).astype(f32)
+    return _keep(a * b)
 
 
 @_mul.defjvp
@@ -109,8 +114,7 @@ def fma(a, b, c):
 
 @jax.custom_jvp
 def _div(a, b):
-    with jax.enable_x64(True):
-        return (a.astype(f64) / b.astype(f64)).astype(f32)
+    return _keep(a / b)
 
 
 @_div.defjvp
@@ -129,8 +133,7 @@ def div(a, b):
 
 @jax.custom_jvp
 def _sqrt(a):
-    with jax.enable_x64(True):
-        return jnp.sqrt(a.astype(f64)).astype(f32)
+    return _keep(jnp.sqrt(a))
 
 
 @_sqrt.defjvp

@@ -1,0 +1,70 @@
+"""`difflight.fp32` rounds as the GL driver does: each product, quotient and square root on its
+own, correctly rounded, inside compiled code where XLA would fuse or rewrite them; `fma` fused.
+
+numpy's float32 arithmetic is the reference: it rounds every operation once and fuses nothing.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from difflight import fp32
+
+N = 200_000
+
+
+@pytest.fixture(scope="module")
+def xyz():
+    rng = np.random.default_rng(7)
+    scale = (10.0 ** rng.uniform(-6, 6, (3, N))).astype(np.float32)
+    return tuple((rng.standard_normal((3, N)).astype(np.float32) * scale))
+
+
+def test_product_is_not_fused_into_the_following_add(xyz):
+    a, b, c = xyz
+    got = np.asarray(jax.jit(lambda a, b, c: fp32.mul(a, b) + c)(a, b, c))
+    np.testing.assert_array_equal(got, a * b + c)  # numpy: rounded product, then rounded sum
+    fused = (a.astype(np.float64) * b + c).astype(np.float32)
+    assert np.mean(got != fused) > 0.01  # the data does tell fused from unfused
+
+
+def test_chained_products_and_sums_round_every_step(xyz):
+    a, b, c = xyz
+    f = jax.jit(lambda a, b, c: fp32.mul(fp32.mul(a, b) + c, b) - fp32.mul(c, a))
+    np.testing.assert_array_equal(np.asarray(f(a, b, c)), (a * b + c) * b - c * a)
+
+
+def test_reciprocal_square_root_is_exact_not_rsqrt(xyz):
+    x = np.abs(xyz[0])
+    got = np.asarray(jax.jit(lambda x: fp32.div(1.0, fp32.sqrt(x)))(x))
+    np.testing.assert_array_equal(got, np.float32(1.0) / np.sqrt(x))
+
+
+def test_normalize_and_dot_match_their_glsl_lowering(xyz):
+    v = np.stack(xyz, axis=-1)
+    got_n = np.asarray(jax.jit(fp32.normalize)(v))
+    d = (v[:, 2] * v[:, 2] + v[:, 1] * v[:, 1]) + v[:, 0] * v[:, 0]
+    want = v * (np.float32(1.0) / np.sqrt(d))[:, None]
+    ok = np.isfinite(d) & (d > 0)
+    np.testing.assert_array_equal(got_n[ok], want[ok])
+    got_d = np.asarray(jax.jit(fp32.dot)(v, v[::-1]))
+    w = v[::-1]
+    np.testing.assert_array_equal(got_d, (v[:, 2] * w[:, 2] + v[:, 1] * w[:, 1]) + v[:, 0] * w[:, 0])
+
+
+def test_fma_is_fused(xyz):
+    a, b, c = xyz
+    got = np.asarray(jax.jit(fp32.fma)(a, b, c))
+    want = (a.astype(np.float64) * b + c).astype(np.float32)  # exact product; one rounding in all but ~2^-29 of cases
+    assert np.mean(got == want) == 1.0
+    assert np.mean(got != a * b + c) > 0.01
+
+
+def test_barrier_changes_no_value_and_passes_gradients():
+    x = jnp.array([0.0, -0.0, 1.5, -3e38, np.inf, -np.inf, np.nan], jnp.float32)
+    y = np.asarray(fp32.mul(x, jnp.ones_like(x)))
+    np.testing.assert_array_equal(np.signbit(y), np.signbit(np.asarray(x)))
+    np.testing.assert_array_equal(y, np.asarray(x))
+    g = jax.grad(lambda a: fp32.mul(a, 3.0) + fp32.div(a, 2.0) + fp32.sqrt(a))(jnp.float32(4.0))
+    assert float(g) == pytest.approx(3.0 + 0.5 + 0.25)
