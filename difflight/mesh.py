@@ -18,6 +18,7 @@ import functools
 import os
 from importlib import resources
 
+import jax
 import numpy as np
 
 from .errors import InputError
@@ -45,6 +46,17 @@ class Mesh:
         out = _normalize_rows(_face_cross(self.vertices, self.faces))
         out.flags.writeable = False
         return out
+
+    @functools.cached_property
+    def device(self) -> dict:
+        """``vertices``, ``faces`` and ``normals`` as JAX arrays, transferred once (for the renderer)."""
+        return jax.device_put({"vertices": np.asarray(self.vertices, np.float32), "faces": np.asarray(self.faces, np.int32),
+                               "normals": np.asarray(self.normals, np.float32)})
+
+    @functools.cached_property
+    def device_face_normals(self) -> jax.Array:
+        """`face_normals` as a JAX array, transferred once."""
+        return jax.device_put(self.face_normals)
 
 
 def _face_cross(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import warnings
+import weakref
 from typing import Callable, NamedTuple
 
 import jax
@@ -33,20 +34,20 @@ def params_of(scene: Scene) -> dict:
     ``toon_thresholds`` (3,), and ``light_direction`` (3,) for a directional light or
     ``light_position`` (3,) for a point light (world space).
     """
-    m, li = scene.material, scene.light
-    p = {
-        "color": m.color,
-        "ambient": m.ambient_rgb,
-        "shininess": m.shininess,
-        "k": m.k,
-        "toon_levels": m.toon_levels,
-        "toon_thresholds": m.toon_thresholds,
-    }
-    if li.kind == "directional":
-        p["light_direction"] = li.direction
-    else:
-        p["light_position"] = li.position
-    return jax.device_put({k: np.asarray(v, np.float32) for k, v in p.items()})  # one transfer, not one per array
+    cached = _PARAMS.get(scene)
+    if cached is None:  # one transfer per scene, not one per array and call
+        m, li = scene.material, scene.light
+        p = {"color": m.color, "ambient": m.ambient_rgb, "shininess": m.shininess, "k": m.k,
+             "toon_levels": m.toon_levels, "toon_thresholds": m.toon_thresholds}
+        if li.kind == "directional":
+            p["light_direction"] = li.direction
+        else:
+            p["light_position"] = li.position
+        cached = _PARAMS[scene] = jax.device_put({k: np.asarray(v, np.float32) for k, v in p.items()})
+    return dict(cached)
+
+
+_PARAMS: "weakref.WeakKeyDictionary[Scene, dict]" = weakref.WeakKeyDictionary()
 
 
 class Fixed(NamedTuple):
@@ -59,9 +60,9 @@ class Fixed(NamedTuple):
 
 def rasterize_scene(scene: Scene) -> raster.Fragments:
     """Clip and rasterize the scene's mesh: `Fragments` in GL row order."""
-    m = scene.mesh
-    clip = raster.clip_positions(jnp.asarray(m.vertices), jnp.asarray(scene.mv_matrix), jnp.asarray(scene.projection))
-    return raster.rasterize(clip, m.faces, scene.width, scene.height)
+    m, d = scene.mesh.device, scene.device
+    clip = raster.clip_positions(m["vertices"], d["mv"], d["projection"])
+    return raster.rasterize(clip, m["faces"], scene.width, scene.height)
 
 
 @functools.partial(jax.jit, static_argnames=("interp",))
@@ -76,13 +77,12 @@ def fixed_of(scene: Scene, frags: raster.Fragments | None = None) -> Fixed:
     if fl.pix[0] == scene.width * scene.height:
         warnings.warn(f"{scene.source}: nothing visible: the mesh covers no pixel "
                       "(check camera.eye, camera.target, camera.near/far and the mesh transform)", UserWarning, stacklevel=3)
-    m = scene.mesh
+    m, d = scene.mesh.device, scene.device
     interp = scene.material.interp
-    face_normals = m.face_normals if interp == "flat" else np.zeros((0, 3), np.float32)  # only flat uses them
-    surf = _surface(interp, jnp.asarray(m.vertices), jnp.asarray(m.normals), jnp.asarray(face_normals),
-                    jnp.asarray(m.faces), jnp.asarray(scene.mv_matrix), jnp.asarray(scene.normal_matrix), frags,
+    face_normals = scene.mesh.device_face_normals if interp == "flat" else np.zeros((0, 3), np.float32)  # only flat uses them
+    surf = _surface(interp, m["vertices"], m["normals"], face_normals, m["faces"], d["mv"], d["normal"], frags,
                     jax.device_put(fl))
-    return Fixed(surf, jnp.asarray(scene.view_matrix), jnp.asarray(scene.background, jnp.float32))
+    return Fixed(surf, d["view"], d["background"])
 
 
 def shade(model: str, interp: str, light: str, fixed: Fixed, params: dict):

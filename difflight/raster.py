@@ -103,12 +103,17 @@ def _plane_dist(v, axis, sign):
     return v[..., 3] - sign * v[..., axis]
 
 
-def _outcodes(clip: np.ndarray) -> np.ndarray:
-    """(V,) bit k set where a vertex lies outside clip plane k."""
-    code = np.zeros(len(clip), np.int32)
+@jax.jit
+def _tri_codes(clip, faces):
+    """(T,) int8 per triangle: the OR of its vertices' outcodes (bit k: outside clip plane k),
+    or -1 where all three lie outside one plane (culled). Computed on the device: only these
+    bytes come back to the host, which sizes the clipping from them."""
+    code = jnp.zeros(clip.shape[:1], jnp.int32)
     for k, (axis, sign) in enumerate(PLANES):
-        code |= (_plane_dist(clip, axis, sign) < 0).astype(np.int32) << k
-    return code
+        code = code | ((_plane_dist(clip, axis, sign) < 0).astype(jnp.int32) << k)
+    c = code[faces]
+    culled = (c[:, 0] & c[:, 1] & c[:, 2]) != 0
+    return jnp.where(culled, -1, c[:, 0] | c[:, 1] | c[:, 2]).astype(jnp.int8)
 
 
 class ClipRecipe(NamedTuple):
@@ -673,20 +678,18 @@ def rasterize(clip, faces, width: int, height: int) -> Fragments:
     """
     check_memory(len(faces), width, height)
     with jax.enable_x64(True):
-        clip_np = np.asarray(clip, np.float32)
-        faces_np = np.asarray(faces, np.int32)
-        ntri = len(faces_np)
-        code = _outcodes(clip_np)[faces_np]  # (T, 3)
-        culled = (code[:, 0] & code[:, 1] & code[:, 2]) != 0  # all outside one plane
-        tri_mask = code[:, 0] | code[:, 1] | code[:, 2]
-        needs = ~culled & (tri_mask != 0)
+        clip, faces = jnp.asarray(clip, jnp.float32), jnp.asarray(faces, jnp.int32)
+        ntri = faces.shape[0]
+        tri_mask = np.asarray(_tri_codes(clip, faces)).astype(np.int32)
+        culled = tri_mask < 0  # all three vertices outside one plane
+        needs = tri_mask > 0
         cl_ids = np.flatnonzero(needs).astype(np.int32)
         clip_slot = np.full(ntri, -1, np.int32)
         clip_slot[cl_ids] = np.arange(len(cl_ids), dtype=np.int32)
         ncl = _pow2(len(cl_ids)) if len(cl_ids) else 0
         padded = _pad(cl_ids, ncl)
         cl_mask = np.where(padded >= 0, tri_mask[np.maximum(padded, 0)], 0).astype(np.int32)
-        recipe, prims, order = _prepare(clip_np, faces_np, ~culled & ~needs, padded, cl_mask, width=width, height=height)
+        recipe, prims, order = _prepare(clip, faces, ~culled & ~needs, padded, cl_mask, width=width, height=height)
         job_class = np.asarray(prims.job_class)
         buf = jax.device_put(np.full(width * height, _EMPTY, np.int64))
         for area, ids, box in _jobs(prims, job_class):

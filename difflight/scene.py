@@ -46,6 +46,7 @@ import tomllib
 import warnings
 from importlib import resources
 
+import jax
 import numpy as np
 
 from . import camera as cam
@@ -157,6 +158,13 @@ class Scene:
     def normal_matrix(self) -> np.ndarray:
         """``uNMatrix``: inverse transpose of the upper 3x3 of ``uMVMatrix``."""
         return _frozen(cam.normal_matrix(self.mv_matrix.astype(np.float64)).astype(np.float32))
+
+    @functools.cached_property
+    def device(self) -> dict:
+        """The matrices (``mv``, ``projection``, ``normal``, ``view``) and the ``background`` as JAX
+        arrays, transferred once (for the renderer)."""
+        return jax.device_put({"mv": self.mv_matrix, "projection": self.projection, "normal": self.normal_matrix,
+                               "view": self.view_matrix, "background": np.asarray(self.background, np.float32)})
 
     def with_overrides(self, **kw) -> "Scene":
         """A copy with material fields (model, interp, color, ...) or ``size`` replaced."""
