@@ -508,6 +508,12 @@ def _per_pixel(frags: Fragments, what: str):
         return _per_pixel_jit(frags, what)
 
 
+@functools.partial(jax.jit, static_argnums=0)
+def _empty(n: int):
+    """The cleared depth buffer: ``n`` empty keys, made on the device."""
+    return jnp.full(n, _EMPTY, jnp.int64)
+
+
 @functools.partial(jax.jit, static_argnames=("width", "height", "ntri"))
 def _resolve(buf, clip_slot, *, width: int, height: int, ntri: int):
     """Winning keys -> (tri, mask, prim) per pixel (GL row order)."""
@@ -563,28 +569,28 @@ def _shape_count(n: int, least: int = 1) -> int:
     return max(least, -(-n >> k) << k)
 
 
-def _tiles(bbox: np.ndarray, X: np.ndarray, Y: np.ndarray, ids: np.ndarray):
-    """The TILE x TILE tiles of the primitives ``ids`` that the triangle may cover: (prim, box)."""
+def _tiles(bbox: np.ndarray, edges: np.ndarray, ids: np.ndarray):
+    """The TILE x TILE tiles of the primitives ``ids`` that the triangle may cover.
+
+    bbox (P, 4), edges (P, 9) the `_edge_table`. A tile is dropped when one edge function is
+    negative even at the tile's sample where it is largest (exact, in float64).
+    Returns (prim ids (J,), i0, i1, j0, j1 (J,) each).
+    """
     b = bbox[ids].astype(np.int64)
     nx = (b[:, 1] - b[:, 0]) // TILE + 1
-    ny = (b[:, 3] - b[:, 2]) // TILE + 1
-    cnt = nx * ny
-    start = np.cumsum(cnt) - cnt
-    pid = np.repeat(ids, cnt)
-    k = np.arange(int(cnt.sum())) - np.repeat(start, cnt)
-    nxr, bb = np.repeat(nx, cnt), np.repeat(b, cnt, axis=0)
-    i0 = bb[:, 0] + (k % nxr) * TILE
-    j0 = bb[:, 2] + (k // nxr) * TILE
-    i1, j1 = np.minimum(i0 + TILE - 1, bb[:, 1]), np.minimum(j0 + TILE - 1, bb[:, 3])
-    Xp, Yp = X[pid].astype(np.int64), Y[pid].astype(np.int64)
-    keep = np.ones(len(pid), bool)
-    for a, c in ((1, 2), (2, 0), (0, 1)):
-        dx, dy = Xp[:, c] - Xp[:, a], Yp[:, c] - Yp[:, a]
-        sx = np.where(dy < 0, i1, i0) * ONE + HALF  # the corner where the edge function is largest
-        sy = np.where(dx > 0, j1, j0) * ONE + HALF
-        owns = (dy < 0) | ((dy == 0) & (dx > 0))
-        keep &= dx * (sy - Yp[:, a]) - dy * (sx - Xp[:, a]) + np.where(owns, 0, -1) >= 0
-    return pid[keep], np.stack([i0, i1, j0, j1], 1)[keep]
+    cnt = nx * ((b[:, 3] - b[:, 2]) // TILE + 1)
+    r = np.repeat(np.arange(len(ids)), cnt)  # the tile's primitive, as an index into ids
+    k = np.arange(len(r)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    br, nxr = b[r], nx[r]
+    i0 = br[:, 0] + (k % nxr) * TILE
+    j0 = br[:, 2] + (k // nxr) * TILE
+    i1, j1 = np.minimum(i0 + TILE - 1, br[:, 1]), np.minimum(j0 + TILE - 1, br[:, 3])
+    e = edges[ids][r]
+    keep = np.ones(len(r), bool)
+    for m in range(3):
+        de_di, de_dj = e[:, 3 * m + 1], e[:, 3 * m + 2]
+        keep &= e[:, 3 * m] + np.where(de_di > 0, i1, i0) * de_di + np.where(de_dj > 0, j1, j0) * de_dj >= 0
+    return ids[r[keep]], i0[keep], i1[keep], j0[keep], j1[keep]
 
 
 def _area_class(n: np.ndarray) -> np.ndarray:
@@ -615,26 +621,20 @@ def _jobs(prims: "Prims", job_class: np.ndarray):
     radix sort); the tiles of the few large primitives are found here.
     """
     ncls = len(AREAS)
-    ids = np.flatnonzero(job_class >= 0).astype(np.int32)
-    cls = job_class[ids]
+    pid = np.flatnonzero((job_class >= 0) & (job_class < ncls)).astype(np.int32)
+    rows, cls = np.asarray(prims.job)[pid], job_class[pid]
+    big = np.flatnonzero(job_class == ncls)
+    if len(big):
+        tp, i0, i1, j0, j1 = _tiles(np.asarray(prims.bbox), np.asarray(prims.cover), big)
+        w, h = i1 - i0 + 1, j1 - j0 + 1
+        pid = np.concatenate([pid, tp.astype(np.int32)])
+        rows = np.concatenate([rows, _job_rows(i0, j0, w, h)])
+        cls = np.concatenate([cls, _CLASS[w * h]])
     srt = np.argsort(cls, kind="stable")
-    counts = np.bincount(cls, minlength=ncls + 1)
-    ends = np.cumsum(counts)
-    rows = np.asarray(prims.job) if counts[:ncls].any() else None
-    out = {}
-    for c in np.flatnonzero(counts[:ncls]):
-        sel = ids[srt[ends[c] - counts[c]: ends[c]]]
-        out[c] = [(sel, rows[sel])]
-    if counts[ncls]:
-        big = ids[srt[ends[ncls] - counts[ncls]:]]
-        tp, tb = _tiles(np.asarray(prims.bbox), np.asarray(prims.X), np.asarray(prims.Y), big)
-        w, h = tb[:, 1] - tb[:, 0] + 1, tb[:, 3] - tb[:, 2] + 1
-        tc = _CLASS[w * h]
-        rows = _job_rows(tb[:, 0], tb[:, 2], w, h)
-        for c in np.unique(tc):
-            out.setdefault(c, []).append((tp[tc == c], rows[tc == c]))
-    return [(int(AREAS[c]), np.concatenate([p for p, _ in out[c]]), np.concatenate([r for _, r in out[c]]))
-            for c in sorted(out)]
+    pid, rows = pid[srt], rows[srt]
+    ends = np.cumsum(np.bincount(cls, minlength=ncls))
+    return [(int(AREAS[c]), pid[ends[c] - n: ends[c]], rows[ends[c] - n: ends[c]])
+            for c, n in enumerate(np.diff(ends, prepend=0)) if n]
 
 
 # Peak memory of rasterizing and shading, measured (experiments/bench.py): about 300 bytes per
@@ -691,7 +691,7 @@ def rasterize(clip, faces, width: int, height: int) -> Fragments:
         cl_mask = np.where(padded >= 0, tri_mask[np.maximum(padded, 0)], 0).astype(np.int32)
         recipe, prims, order = _prepare(clip, faces, ~culled & ~needs, padded, cl_mask, width=width, height=height)
         job_class = np.asarray(prims.job_class)
-        buf = jax.device_put(np.full(width * height, _EMPTY, np.int64))
+        buf = _empty(width * height)
         for area, ids, box in _jobs(prims, job_class):
             nchunks = -(-len(ids) * area // _CHUNK)  # steps of at most _CHUNK samples
             n = _shape_count(-(-len(ids) // nchunks))
