@@ -17,17 +17,18 @@ import numpy as np
 from .errors import InputError
 
 
-def finish(color, pix, valid, background, shape):
+def finish(color, top, valid, background, shape):
     """``gl_FragColor`` of the fragments -> the framebuffer as an image, top row first.
 
-    color (N, 3) per fragment; pix (N,) their GL-order linear pixel indices; valid (N,);
+    color (N, 3) per fragment; top (N,) their linear pixel indices in the image, top row first
+    (the row flip is folded into them, `difflight.interpolate.PixelSetup.top`); valid (N,);
     background (3,) the clear colour; shape (H, W). Colours are clamped to [0, 1] (as GL does
     on writing a unorm framebuffer); uncovered pixels keep the clear colour.
     """
     h, w = shape
     bg = jnp.broadcast_to(jnp.asarray(background, color.dtype), (h * w, 3))
-    rgb = bg.at[jnp.where(valid, pix, h * w)].set(jnp.clip(color, 0.0, 1.0), mode="drop")
-    return rgb.reshape(h, w, 3)[::-1]
+    rgb = bg.at[jnp.where(valid, top, h * w)].set(jnp.clip(color, 0.0, 1.0), mode="drop")
+    return rgb.reshape(h, w, 3)
 
 
 @jax.jit

@@ -38,7 +38,7 @@ class PixelSetup(NamedTuple):
     The covered pixels are compacted into a list of N fragments (N = the covered count rounded
     up to m 2^k, m in 4..8, so that shapes, and compiled programs, change rarely); all per-pixel
     work runs on that list. Per fragment: valid (N,) bool; pix (N,) int32 the GL-order linear
-    pixel index (H W for padding); prim (N,) the drawn primitive's index in ``vis``; i, j (N,)
+    pixel index (H W for padding); top (N,) the same pixel's index in the image, top row first; prim (N,) the drawn primitive's index in ``vis``; i, j (N,)
     int32 pixel indices; inv_w (N,) ``1 / plane(1/w)``, shared by every varying. Per visible
     primitive (the Q primitives some fragment shows, of P = T triangles + 7 per clipped
     triangle; Q rounded up like N): vis (Q,) its index among the P; geom (Q, 6) the
@@ -50,6 +50,7 @@ class PixelSetup(NamedTuple):
 
     valid: jax.Array
     pix: jax.Array
+    top: jax.Array
     prim: jax.Array
     vis: jax.Array
     i: jax.Array
@@ -117,7 +118,8 @@ def pixel_setup(frags: Fragments, fl: FragmentList) -> PixelSetup:
     wcoef = fence(jnp.stack(plane_from_geometry(geom, oow), axis=-1))[prim]  # gathered once
     q = plane_eval(tuple(wcoef[:, k] for k in range(3)), i, j)
     inv_w = jnp.float32(1.0) / jnp.where(valid, q, 1.0)
-    return PixelSetup(valid, pix.astype(jnp.int32), prim, vis, i, j, inv_w, geom, oow, perm, frags.recipe,
+    top = jnp.where(valid, (h - 1 - j) * w + i, h * w).astype(jnp.int32)
+    return PixelSetup(valid, pix.astype(jnp.int32), top, prim, vis, i, j, inv_w, geom, oow, perm, frags.recipe,
                       frags.clip_tri)
 
 

@@ -99,7 +99,7 @@ def shade(model: str, interp: str, light: str, fixed: Fixed, params: dict):
     else:
         pos, n, v = surf.position, surf.normal, surf.view
         color = f(n, light_vector(light, pos, fixed.light_matrix, params), v, params)
-    return finish(color, surf.setup.pix, surf.setup.valid, fixed.background, surf.mask.shape)
+    return finish(color, surf.setup.top, surf.setup.valid, fixed.background, surf.mask.shape)
 
 
 _shade = jax.jit(shade, static_argnums=(0, 1, 2))
