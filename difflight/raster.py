@@ -637,8 +637,9 @@ def _jobs(prims: "Prims", job_class: np.ndarray):
             for c, n in enumerate(np.diff(ends, prepend=0)) if n]
 
 
-# Peak memory of rasterizing and shading, measured (experiments/bench.py): about 300 bytes per
-# triangle and 250 per pixel above a fixed overhead (1M triangles at 1024x1024: 1.1 GB peak RSS).
+# Peak memory of rasterizing and shading, measured by tests/test_scale.py's probe (the rise of
+# the peak resident size over a render): 1M triangles at 1024x1024 use about 340 MB, 250k at
+# 1024x1024 about 120 MB; the estimate below is about 3x that, generous on purpose.
 BYTES_PER_TRIANGLE = 400
 BYTES_PER_PIXEL = 400
 BYTES_OVERHEAD = 256 << 20

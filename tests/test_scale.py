@@ -52,3 +52,33 @@ def test_too_large_for_memory_is_refused_up_front(monkeypatch, tmp_path, capsys)
 def test_estimate_grows_with_triangles_and_pixels():
     assert raster.estimate_bytes(2_000_000, 64, 64) > raster.estimate_bytes(1_000_000, 64, 64)
     assert raster.estimate_bytes(1000, 2048, 2048) > 4 * raster.estimate_bytes(1000, 512, 512) - 4 * raster.BYTES_OVERHEAD
+
+
+MEMORY_PROBE = r"""
+import sys
+import difflight as dl
+from difflight import raster
+ntri, size = int(sys.argv[1]), int(sys.argv[2])
+scene = dl.Scene(mesh=dl.mesh.torus(major=int(ntri ** 0.5), minor=int(ntri ** 0.5) // 2), size=(size, size),
+                 camera=dl.Camera(eye=(0.0, 0.0, 3.2)), material=dl.Material(model="phong", interp="phong"))
+def status(key):
+    with open("/proc/self/status") as fh:
+        return next(int(ln.split()[1]) * 1024 for ln in fh if ln.startswith(key))
+dl.to_unorm8(dl.render(scene.with_overrides(size=(16, 16))))  # JAX and the mesh in memory first
+with open("/proc/self/clear_refs", "w") as fh:
+    fh.write("5")  # reset the peak (VmHWM) to the current resident size
+before = status("VmRSS:")
+dl.to_unorm8(dl.render(scene))
+print("USED", status("VmHWM:") - before, "ESTIMATE", raster.estimate_bytes(len(scene.mesh.faces), size, size))
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads the peak resident size from /proc")
+def test_memory_estimate_covers_what_a_render_uses():
+    """`check_memory` refuses what would not fit; its estimate must not fall below a render's real peak."""
+    r = subprocess.run([sys.executable, "-c", MEMORY_PROBE, "250000", "1024"], capture_output=True, text=True,
+                       timeout=600, env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    assert r.returncode == 0, r.stderr
+    words = r.stdout.split()
+    used, estimate = int(words[words.index("USED") + 1]), int(words[words.index("ESTIMATE") + 1])
+    assert 0 < used <= estimate, (used, estimate)
