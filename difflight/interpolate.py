@@ -150,7 +150,7 @@ def interpolate_corners(ps: PixelSetup, corner_attr, ntri: int):
     coef = fence(jnp.stack(plane_from_geometry(ps.geom[:, None, :], a_w), axis=-1), ndim=2)  # (Q, C, 3), once per primitive
     coef = coef[ps.prim]  # (N, C, 3), one gather
     out = mul(plane_eval(tuple(coef[..., k] for k in range(3)), ps.i[..., None], ps.j[..., None]), ps.inv_w[..., None])
-    return jnp.where(ps.valid[..., None], out, 0.0)
+    return fence(jnp.where(ps.valid[..., None], out, 0.0))  # once, not once per consumer
 
 
 def to_pixels(values, ps: PixelSetup, shape, fill=0.0):
