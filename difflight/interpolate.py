@@ -172,10 +172,12 @@ class Surface(NamedTuple):
 
     mask (H, W) bool coverage (GL row order). normal, position, view (N, 3): the unit eye-space
     normal, the eye-space position and the unit vector to the eye ``normalize(-p)`` per
-    fragment (phong, flat; zeros for gouraud). vertex_normal, vertex_position, vertex_view
-    (M, 3): the same per vertex (gouraud), for the M vertices the visible primitives use
-    (`FragmentList.verts`). faces (F, 3) the triangles as indices into those; setup:
-    `PixelSetup` (the fragments).
+    fragment (phong, flat; None for gouraud). vertex_normal, vertex_position, vertex_view
+    (M, 3): the same per vertex (gouraud; None otherwise), for the M vertices the visible
+    primitives use (`FragmentList.verts`). faces (F, 3) the triangles as indices into those
+    (gouraud); setup: `PixelSetup` (the fragments; for phong and flat only ``valid`` and
+    ``top``, all that shading per fragment needs: each array is one more argument to every
+    compiled call that takes it).
     """
 
     mask: jax.Array
@@ -200,13 +202,11 @@ def surface(interp: str, vertices, normals, face_normals, faces, mv, nmat, frags
     if interp not in INTERPS:
         raise ValueError(f"interp: expected one of {', '.join(INTERPS)}, got {interp!r}")
     ps = pixel_setup(frags, fl)
-    nfrag = fl.pix.shape[0]
     # the vertex stage for the vertices the visible primitives use; ``faces`` index into them
     vertices, normals, faces = vertices[fl.verts], normals[fl.verts], fl.faces
     v4, n = eye_space(vertices, normals, mv, nmat)
-    zeros = jnp.zeros((nfrag, 3), jnp.float32)
     if interp == "gouraud":
-        return Surface(frags.mask, zeros, zeros, zeros, n, v4[:, :3], normalize(-v4[:, :3]), faces, ps)
+        return Surface(frags.mask, None, None, None, n, v4[:, :3], normalize(-v4[:, :3]), faces, ps)
     if interp == "phong":
         varyings = fence(jnp.concatenate([n, v4[:, :3]], axis=1))  # vNormal, vVertex.xyz (w is not used)
         vals = interpolate_corners(ps, lambda t: varyings[faces[t]], faces.shape[0])
@@ -216,7 +216,9 @@ def surface(interp: str, vertices, normals, face_normals, faces, mv, nmat, frags
             [jnp.repeat(fn[t][..., None, :], 3, axis=-2), v4[faces[t]][..., :3]], axis=-1), faces.shape[0])
     normal = jnp.where(ps.valid[..., None], normalize(vals[..., :3]), 0.0)
     position = vals[..., 3:6]
-    return Surface(frags.mask, normal, position, normalize(-position), n, v4[:, :3], normalize(-v4[:, :3]), faces, ps)
+    # shading per fragment needs only where the fragments go (fewer arrays for each compiled call)
+    ps = PixelSetup(*(getattr(ps, f) if f in ("valid", "top") else None for f in PixelSetup._fields))
+    return Surface(frags.mask, normal, position, normalize(-position), None, None, None, None, ps)
 
 
 def gouraud(vertex_color, surf: Surface):

@@ -70,6 +70,13 @@ def _surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, fl
     return interp_mod.surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, fl)
 
 
+def _for_surface(frags: raster.Fragments) -> raster.Fragments:
+    """``frags`` with only what `interpolate.surface` reads (fewer arrays to hand to its compiled call)."""
+    p = frags.prims
+    return frags._replace(tri=None, prim=None, prims=raster.Prims(
+        *(getattr(p, f) if f in ("xs", "ys", "oow", "perm") else None for f in raster.Prims._fields)))
+
+
 def fixed_of(scene: Scene, frags: raster.Fragments | None = None) -> Fixed:
     """Rasterize once and precompute the per-pixel geometry of the scene's interpolation model."""
     frags = rasterize_scene(scene) if frags is None else frags
@@ -80,8 +87,8 @@ def fixed_of(scene: Scene, frags: raster.Fragments | None = None) -> Fixed:
     m, d = scene.mesh.device, scene.device
     interp = scene.material.interp
     face_normals = scene.mesh.device_face_normals if interp == "flat" else np.zeros((0, 3), np.float32)  # only flat uses them
-    surf = _surface(interp, m["vertices"], m["normals"], face_normals, m["faces"], d["mv"], d["normal"], frags,
-                    jax.device_put(fl))
+    surf = _surface(interp, m["vertices"], m["normals"], face_normals, m["faces"], d["mv"], d["normal"],
+                    _for_surface(frags), jax.device_put(fl))
     return Fixed(surf, d["view"], d["background"])
 
 
