@@ -15,13 +15,13 @@ from .interpolate import INTERPS, interpolate_attribute
 from .mesh import Mesh, builtin, load_mesh, make_mesh
 from .raster import Fragments, rasterize
 from .reflect import MODELS, REFLECTION, blinn, lambert, minnaert, phong, toon
-from .pipeline import PARAM_NAMES, coverage, params_of, rasterize_scene, render, render_rgba, renderer, shade
+from .pipeline import PARAM_NAMES, coverage, params_of, rasterize_scene, render, render_rgba, render_unorm8, renderer, shade
 from .scene import Camera, Light, Material, Scene, load_scene, preset, save_scene, scene_to_dict
 
 __all__ = [
     "Camera", "FITTABLE", "FitResult", "Fragments", "INTERPS", "InputError", "Light", "MODELS", "Material", "Mesh", "PARAM_NAMES",
     "REFLECTION", "SOLVERS", "Scene", "blinn", "builtin", "coverage", "fit", "interpolate_attribute", "lambert", "load_mesh", "load_scene",
     "look_at", "make_mesh", "minnaert", "model_matrix", "normal_matrix", "params_of", "perspective", "phong",
-    "preset", "rasterize", "save_scene", "scene_to_dict", "rasterize_scene", "read_png", "render", "render_rgba", "renderer", "shade",
+    "preset", "rasterize", "save_scene", "scene_to_dict", "rasterize_scene", "read_png", "render", "render_rgba", "render_unorm8", "renderer", "shade",
     "to_unorm8", "toon", "write_png",
 ]

@@ -96,15 +96,11 @@ def _load(args):
 
 def cmd_render(args) -> int:
     from . import image
-    from .pipeline import render, render_rgba  # not `from . import render`: the package's `render` is the function
+    from .pipeline import render_rgba, render_unorm8
 
     scene = _load(args)
     out = args.output
-    if args.rgba:
-        img = render_rgba(scene)
-    else:
-        img = render(scene)
-    image.write_png(out, image.to_unorm8(img))
+    image.write_png(out, image.to_unorm8(render_rgba(scene)) if args.rgba else render_unorm8(scene))
     print(out)
     return 0
 

@@ -11,9 +11,9 @@ import os
 
 import numpy as np
 
-from .image import to_unorm8, write_png
+from .image import write_png
 from .reflect import MODELS
-from .pipeline import render
+from .pipeline import render_unorm8
 from .scene import preset
 
 CELL = 192
@@ -41,7 +41,7 @@ def contact_sheet(out_dir: str) -> str:
         for interp in ("gouraud", "phong"):
             cells = []
             for model in MODELS:
-                img = to_unorm8(render(base.with_overrides(model=model, interp=interp)))
+                img = render_unorm8(base.with_overrides(model=model, interp=interp))
                 cells.append(np.concatenate([_label(f"{obj}: {model} / {interp}", CELL), img], axis=0))
             rows.append(np.concatenate(cells, axis=1))
     sheet = np.concatenate(rows, axis=0)

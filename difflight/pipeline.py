@@ -20,7 +20,7 @@ import numpy as np
 from . import interpolate as interp_mod
 from . import raster
 from .errors import InputError
-from .image import finish
+from .image import _unorm8, finish
 from .reflect import REFLECTION, light_vector
 from .scene import Scene
 
@@ -140,6 +140,21 @@ def renderer(scene: Scene) -> Callable[[dict], jax.Array]:
 def render(scene: Scene) -> np.ndarray:
     """Render a scene: (H, W, 3) float32 in [0, 1], top row first (before 8-bit conversion)."""
     return np.asarray(renderer(scene)({}))
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 2))
+def _shade_unorm8(model, interp, light, fixed, params):
+    return _unorm8(shade(model, interp, light, fixed, params))
+
+
+def render_unorm8(scene: Scene) -> np.ndarray:
+    """Render a scene to the 8-bit framebuffer GL would read back: (H, W, 3) uint8, top row first.
+
+    The same bytes as ``to_unorm8(render(scene))``, shaded and quantized in one compiled call,
+    with a quarter of the read-back.
+    """
+    cfg = (scene.material.model, scene.material.interp, scene.light.kind)
+    return np.array(_shade_unorm8(*cfg, fixed_of(scene), params_of(scene)))  # writable, as numpy callers expect
 
 
 def coverage(scene: Scene) -> np.ndarray:

@@ -80,9 +80,9 @@ def bench_render(rows, quick: bool, repeat: int):
                     continue
                 scene = scene_of(mesh, size)
                 t0 = time.perf_counter()
-                dl.to_unorm8(dl.render(scene))
+                dl.render_unorm8(scene)
                 cold = time.perf_counter() - t0
-                ours = timed(lambda: dl.to_unorm8(dl.render(scene)), repeat)
+                ours = timed(lambda: dl.render_unorm8(scene), repeat)
                 gl = timed(lambda: reference.render(scene), repeat)
                 covered = int(dl.coverage(scene).sum())
                 rows.append({"bench": "render", "mesh": kind, "triangles": int(len(mesh.faces)), "size": f"{size}x{size}",

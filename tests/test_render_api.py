@@ -57,6 +57,15 @@ def test_render_shape_dtype_range(size):
     assert 0 < cov.sum() < cov.size
 
 
+@pytest.mark.parametrize("model,interp,light", [("phong", "phong", "directional"), ("blinn", "gouraud", "point"),
+                                                ("toon", "flat", "directional"), ("minnaert", "phong", "point")])
+def test_render_unorm8_is_the_bytes_of_render(model, interp, light):
+    s = scene_for(model, interp, light)
+    got = dl.render_unorm8(s)
+    assert got.dtype == np.uint8 and got.shape == (H, W, 3) and got.flags.writeable
+    np.testing.assert_array_equal(got, dl.to_unorm8(dl.render(s)))
+
+
 def test_render_clamps_to_unit_range():
     # a colour + ambient well over 1 would exceed 1 unclamped
     s = base_scene().with_overrides(color=(1.0, 1.0, 1.0), ambient=(0.9, 0.9, 0.9), model="phong", interp="phong")
@@ -253,6 +262,10 @@ def test_render_compiled_once_per_shape(compiles):
     img = dl.render(s)
     assert compiles["n"] == n1, f"a second render compiled {compiles['n'] - n1} more XLA programs"
     assert img.shape == (24, 40, 3)
+    dl.render_unorm8(s)
+    n2 = compiles["n"]
+    dl.render_unorm8(s)
+    assert compiles["n"] == n2, f"a second 8-bit render compiled {compiles['n'] - n2} more XLA programs"
 
 
 def test_new_material_values_same_shape_no_recompile(compiles):
