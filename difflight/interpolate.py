@@ -69,15 +69,16 @@ class FragmentList(NamedTuple):
     pix (N,) GL-order linear pixel indices, padded with H W; vis (Q,) the visible primitives,
     sorted, padded with 0; prim (N,) each fragment's primitive as an index into ``vis``;
     verts (M,) the mesh vertices those primitives use (their triangles', and every clipped
-    triangle's), padded with 0; faces (T, 3) the mesh's triangles as indices into ``verts``
-    (0 where a vertex is not among them). The vertex stage runs on ``verts`` only.
+    triangle's), padded with 0; vrank (V,) each mesh vertex's index into ``verts`` (0 where it
+    is not among them), which maps the mesh's triangles onto ``verts`` on the device. The
+    vertex stage runs on ``verts`` only.
     """
 
     pix: np.ndarray
     vis: np.ndarray
     prim: np.ndarray
     verts: np.ndarray
-    faces: np.ndarray
+    vrank: np.ndarray
 
 
 def _mark(n: int, ids: np.ndarray):
@@ -99,8 +100,7 @@ def fragment_list(frags: Fragments, faces: np.ndarray) -> FragmentList:
     verts, vrank = _mark(int(faces.max()) + 1 if faces.size else 1, faces[tris].reshape(-1))
     n, q, m = len(pix), len(vis), len(verts)
     out = FragmentList(np.full(_shape_count(n, 64), mask.size, np.int32), np.zeros(_shape_count(q, 16), np.int32),
-                       np.zeros(_shape_count(n, 64), np.int32), np.zeros(_shape_count(m, 16), np.int32),
-                       vrank[faces].astype(np.int32))
+                       np.zeros(_shape_count(n, 64), np.int32), np.zeros(_shape_count(m, 16), np.int32), vrank)
     out.pix[:n], out.vis[:q], out.prim[:n], out.verts[:m] = pix, vis, rank[prim], verts
     return out
 
@@ -203,7 +203,7 @@ def surface(interp: str, vertices, normals, face_normals, faces, mv, nmat, frags
         raise ValueError(f"interp: expected one of {', '.join(INTERPS)}, got {interp!r}")
     ps = pixel_setup(frags, fl)
     # the vertex stage for the vertices the visible primitives use; ``faces`` index into them
-    vertices, normals, faces = vertices[fl.verts], normals[fl.verts], fl.faces
+    vertices, normals, faces = vertices[fl.verts], normals[fl.verts], fl.vrank[faces]
     v4, n = eye_space(vertices, normals, mv, nmat)
     if interp == "gouraud":
         return Surface(frags.mask, None, None, None, n, v4[:, :3], normalize(-v4[:, :3]), faces, ps)
