@@ -20,8 +20,9 @@ The rules (DESIGN.md, "Rasterization rules"):
   nearest even, as llvmpipe's ``subpixel_snap``).
 * Samples: pixel (i, j) is sampled at its centre (i + 0.5, j + 0.5), i.e. at fixed-point
   ``(256 i + 128, 256 j + 128)``.
-* Coverage: edge functions evaluated exactly in 64-bit integers on the snapped coordinates
-  (products of 24-bit numbers need 48 bits). Triangles of either winding are drawn (no
+* Coverage: edge functions evaluated exactly on the snapped coordinates: set up per primitive
+  in 64-bit integers (products of 24-bit numbers need 48 bits), stepped per sample in float64,
+  where every value is an integer below 2^40 (`_edge_table`). Triangles of either winding are drawn (no
   culling); a clockwise one is reordered counter-clockwise first, so an edge shared by two
   triangles is always evaluated from the same two endpoints.
 * Tie rule (a sample exactly on an edge), in GL's y-up window coordinates: `TIE_RULE`,
@@ -35,10 +36,10 @@ The rules (DESIGN.md, "Rasterization rules"):
 
 Cost: each triangle is tested only against the pixels of its own bounding box, and a large
 box is cut into 8x8 tiles of which only those the triangle can reach are kept (`TILE`). The
-jobs are grouped on the host by the power-of-two size of their box, and each group is one
-compiled kernel over boxes of that size (group sizes are padded to m 2^k, m in 4..8, so a
-turning mesh reuses the compiled kernels). Work follows triangles + covered pixels, not
-triangles x pixels. Barycentrics and depth per pixel (`Fragments.bary`, `.depth`) are
+jobs are grouped on the host by their number of samples, rounded up to 3 2^k or 4 2^k
+(`AREAS`), and each group is one compiled kernel over jobs of that size (group sizes are
+padded to m 2^k, m in 4..8, so a turning mesh reuses the compiled kernels). Work follows
+triangles + covered pixels, not triangles x pixels. Barycentrics and depth per pixel (`Fragments.bary`, `.depth`) are
 computed on use only: shading interpolates with the driver's planes instead.
 """
 
@@ -556,9 +557,9 @@ def _prepare(clip, faces, direct, cl_ids, cl_mask, *, width, height):
 
 # Jobs: a primitive whose bounding box holds at most TILE x TILE samples is one job; a larger
 # one is cut into TILE x TILE tiles, and the tiles that no sample of the triangle can reach (by
-# the exact edge test at the tile's most inside corner) are dropped. A job's samples are laid
-# out in rows of a power-of-two pitch (no integer division per sample), and jobs are grouped by
-# that padded area, a power of two: few kernels to compile, at most 2x the box's samples.
+# the exact edge test at the tile's most inside corner) are dropped. A job's samples are its
+# box's, row by row (`_cover`), and jobs are grouped by their number of samples rounded up to
+# `_area_class`: few kernels to compile, at most 41% padding.
 TILE = 8
 
 
