@@ -35,12 +35,13 @@ The rules (DESIGN.md, "Rasterization rules"):
   with ``1/w``: ``b'_i = (b_i / w_i) / sum_j (b_j / w_j)``.
 
 Cost: each triangle is tested only against the pixels of its own bounding box, and a large
-box is cut into 8x8 tiles of which only those the triangle can reach are kept (`TILE`). The
-jobs are grouped on the host by their number of samples, rounded up to 3 2^k or 4 2^k
-(`AREAS`), and each group is one compiled kernel over jobs of that size (group sizes are
-padded to m 2^k, m in 4..8, so a turning mesh reuses the compiled kernels). Work follows
-triangles + covered pixels, not triangles x pixels. Barycentrics and depth per pixel (`Fragments.bary`, `.depth`) are
-computed on use only: shading interpolates with the driver's planes instead.
+box (over `SINGLE` samples) is cut into 8x8 tiles of which only those the triangle can reach
+are kept (`TILE`). The jobs are grouped on the host by their number of samples, rounded up
+to 3 2^k or 4 2^k (`AREAS`), and each group is one compiled kernel over jobs of that size
+(group sizes are padded to m 2^k, m in 4..8, so a turning mesh reuses the compiled kernels).
+Work follows triangles + covered pixels, not triangles x pixels. Barycentrics and depth per
+pixel (`Fragments.bary`, `.depth`) are computed on use only: shading interpolates with the
+driver's planes instead.
 """
 
 from __future__ import annotations
@@ -284,7 +285,7 @@ def _setup(w, win, valid, width, height):
     cover = jnp.concatenate([_edge_table(X, Y), zplane.astype(jnp.float64)], axis=1)
     w, h = i1 - i0 + 1, j1 - j0 + 1
     n = jnp.where(valid, w * h, 0)
-    job_class = jnp.where(n > TILE * TILE, len(AREAS), jnp.asarray(_CLASS)[jnp.minimum(n, TILE * TILE)])
+    job_class = jnp.where(n > SINGLE, len(AREAS), jnp.asarray(_CLASS)[jnp.minimum(n, SINGLE)])
     job_class = jnp.where(valid, job_class, -1).astype(jnp.int8)
     job = _job_rows(i0, j0, jnp.maximum(w, 1), h)
     return Prims(X, Y, xs, ys, oow, perm, zplane, bbox, cover, job, job_class, valid)
@@ -555,12 +556,13 @@ def _prepare(clip, faces, direct, cl_ids, cl_mask, *, width, height):
     return recipe, prims, order
 
 
-# Jobs: a primitive whose bounding box holds at most TILE x TILE samples is one job; a larger
+# Jobs: a primitive whose bounding box holds at most SINGLE samples is one job; a larger
 # one is cut into TILE x TILE tiles, and the tiles that no sample of the triangle can reach (by
 # the exact edge test at the tile's most inside corner) are dropped. A job's samples are its
 # box's, row by row (`_cover`), and jobs are grouped by their number of samples rounded up to
 # `_area_class`: few kernels to compile, at most 41% padding.
 TILE = 8
+SINGLE = 256  # the most samples a primitive's box may hold to be one job (more: cut into tiles on the host)
 
 
 def _shape_count(n: int, least: int = 1) -> int:
@@ -602,9 +604,9 @@ def _area_class(n: np.ndarray) -> np.ndarray:
     return -(-n >> k) << k  # (n > 4: 3 or 4) times 2^k
 
 
-# A job's class by its number of samples (at most TILE^2): the index of its `_area_class`
-AREAS = np.unique(_area_class(np.arange(TILE * TILE + 1)))
-_CLASS = np.searchsorted(AREAS, _area_class(np.arange(TILE * TILE + 1))).astype(np.int8)
+# A job's class by its number of samples (at most SINGLE): the index of its `_area_class`
+AREAS = np.unique(_area_class(np.arange(SINGLE + 1)))
+_CLASS = np.searchsorted(AREAS, _area_class(np.arange(SINGLE + 1))).astype(np.int8)
 
 
 def _job_rows(i0, j0, w, h):
