@@ -562,7 +562,7 @@ def _prepare(clip, faces, direct, cl_ids, cl_mask, *, width, height):
 # box's, row by row (`_cover`), and jobs are grouped by their number of samples rounded up to
 # `_area_class`: few kernels to compile, at most 41% padding.
 TILE = 8
-SINGLE = 256  # the most samples a primitive's box may hold to be one job (more: cut into tiles on the host)
+SINGLE = 128  # the most samples a primitive's box may hold to be one job (more: cut into tiles on the host)
 
 
 def _shape_count(n: int, least: int = 1) -> int:

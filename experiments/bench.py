@@ -3,7 +3,8 @@
     python -m experiments.bench [--quick] [--json OUT]
 
 Prints one table. Every figure is a median over repeated calls after warm-up (compilation
-excluded, except where a row says "cold"). The reference is `difflight.reference` on the EGL
+excluded, except where a row says "cold"); a render's ratio is the median of the per-round
+ratios, difflight's and the driver's calls interleaved. The reference is `difflight.reference` on the EGL
 driver (Mesa llvmpipe on a CPU machine), with the same shaders, read-back included; the ratio
 is difflight's time over the driver's. Timings on a shared machine are noisy; ratios measured
 in the same run are what to compare.
@@ -59,6 +60,20 @@ def timed(fn, repeat: int, warmup: int = 1) -> float:
     return statistics.median(times)
 
 
+def timed_pair(fn_a, fn_b, repeat: int):
+    """(median seconds of ``fn_a``, of ``fn_b``, median of their per-round ratio a/b), the calls
+    interleaved after one warm-up each: on a shared machine whose speed drifts, both sides of
+    each ratio see the same moment."""
+    fn_a(), fn_b()
+    ta, tb = [], []
+    for _ in range(repeat):
+        for fn, out in ((fn_a, ta), (fn_b, tb)):
+            t = time.perf_counter()
+            fn()
+            out.append(time.perf_counter() - t)
+    return statistics.median(ta), statistics.median(tb), statistics.median(a / b for a, b in zip(ta, tb))
+
+
 def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
@@ -82,11 +97,10 @@ def bench_render(rows, quick: bool, repeat: int):
                 t0 = time.perf_counter()
                 dl.render_unorm8(scene)
                 cold = time.perf_counter() - t0
-                ours = timed(lambda: dl.render_unorm8(scene), repeat)
-                gl = timed(lambda: reference.render(scene), repeat)
+                ours, gl, ratio = timed_pair(lambda: dl.render_unorm8(scene), lambda: reference.render(scene), repeat)
                 covered = int(dl.coverage(scene).sum())
                 rows.append({"bench": "render", "mesh": kind, "triangles": int(len(mesh.faces)), "size": f"{size}x{size}",
-                             "covered": covered, "difflight_ms": ours * 1e3, "gl_ms": gl * 1e3, "ratio": ours / gl,
+                             "covered": covered, "difflight_ms": ours * 1e3, "gl_ms": gl * 1e3, "ratio": ratio,
                              "first_call_s": cold, "peak_rss_mb": peak_rss_mb()})
                 print(_fmt_row(rows[-1]), flush=True)
 
@@ -101,7 +115,7 @@ def bench_grad(rows, repeat: int):
         t0 = time.perf_counter()
         jax.block_until_ready(g(p))
         cold = time.perf_counter() - t0
-        warm = timed(lambda: jax.block_until_ready(g(p)), repeat)
+        warm = timed(lambda: jax.block_until_ready(g(p)), 5 * repeat)  # cheap calls: more of them, a steadier median
         rows.append({"bench": "gradient (all material parameters)", "size": f"{size}x{size}", "triangles": 10_000,
                      "difflight_ms": warm * 1e3, "first_call_s": cold})
         print(_fmt_row(rows[-1]), flush=True)
