@@ -14,7 +14,6 @@ import weakref
 from typing import Callable, NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from . import interpolate as interp_mod

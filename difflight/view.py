@@ -22,7 +22,6 @@ import base64
 import itertools
 import json
 import mimetypes
-import os
 import threading
 import urllib.parse
 from http import HTTPStatus

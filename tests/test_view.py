@@ -11,7 +11,6 @@ subset of the parity matrix is held to the GL reference's thresholds against ``d
 from __future__ import annotations
 
 import base64
-import io
 import itertools
 import json
 import os
