@@ -83,8 +83,7 @@ class FragmentList(NamedTuple):
 
 def _mark(n: int, ids: np.ndarray):
     """The sorted distinct ``ids`` (< n) and each id's rank among them, in linear time (no sort)."""
-    seen = np.zeros(n, bool)
-    seen[ids] = True
+    seen = np.bincount(ids, minlength=n) > 0
     return np.flatnonzero(seen), np.maximum(np.cumsum(seen, dtype=np.int32) - 1, 0)
 
 
@@ -93,7 +92,7 @@ def fragment_list(frags: Fragments, faces: np.ndarray) -> FragmentList:
     faces = np.asarray(faces)
     mask = np.asarray(frags.mask).reshape(-1)
     pix = np.flatnonzero(mask).astype(np.int32)
-    prim = np.asarray(frags.prim).reshape(-1)[pix]
+    prim = np.take(np.asarray(frags.prim).reshape(-1), pix)
     vis, rank = _mark(frags.prims.valid.shape[0], prim)
     ntri = len(faces)
     tris = np.concatenate([vis[vis < ntri], np.asarray(frags.clip_tri)]).astype(np.int64)
