@@ -68,7 +68,7 @@ def plain_arithmetic():
 def _keep(x):
     """``x``, unchanged (a NaN stays a NaN), behind a select that keeps it a value of its own:
     LLVM does not contract a product behind it into a following add, and XLA does not rewrite
-    ``1 / sqrt`` through it. Checked bit for bit against numpy by ``tests/test_reflect.py``."""
+    ``1 / sqrt`` through it. Checked bit for bit against numpy by ``tests/test_fp32.py``."""
     return jnp.where(jnp.isnan(x), jnp.float32(jnp.nan), x)
 
 

@@ -38,8 +38,8 @@ class PixelSetup(NamedTuple):
     The covered pixels are compacted into a list of N fragments (N = the covered count rounded
     up to m 2^k, m in 4..8, so that shapes, and compiled programs, change rarely); all per-pixel
     work runs on that list. Per fragment: valid (N,) bool; pix (N,) int32 the GL-order linear
-    pixel index (H W for padding); top (N,) the same pixel's index in the image, top row first; prim (N,) the drawn primitive's index in ``vis``; i, j (N,)
-    int32 pixel indices; inv_w (N,) ``1 / plane(1/w)``, shared by every varying. Per visible
+    pixel index (H W for padding); top (N,) the same pixel's index in the image, top row
+    first; prim (N,) the drawn primitive's index in ``vis``; i, j (N,) int32 pixel indices; inv_w (N,) ``1 / plane(1/w)``, shared by every varying. Per visible
     primitive (the Q primitives some fragment shows, of P = T triangles + 7 per clipped
     triangle; Q rounded up like N): vis (Q,) its index among the P; geom (Q, 6) the
     attribute-independent part of the plane set-up (`difflight.raster.plane_geometry`); oow
@@ -87,8 +87,9 @@ def _mark(n: int, ids: np.ndarray):
     return np.flatnonzero(seen), np.maximum(np.cumsum(seen, dtype=np.int32) - 1, 0)
 
 
-def fragment_list(frags: Fragments, faces: np.ndarray) -> FragmentList:
-    """The `FragmentList` of rasterized fragments of the triangles ``faces`` (T, 3)."""
+def fragment_list(frags: Fragments, faces: np.ndarray, nverts: int | None = None) -> FragmentList:
+    """The `FragmentList` of rasterized fragments of the triangles ``faces`` (T, 3) of a mesh
+    of ``nverts`` vertices (default: as many as ``faces`` uses)."""
     faces = np.asarray(faces)
     mask = np.asarray(frags.mask).reshape(-1)
     pix = np.flatnonzero(mask).astype(np.int32)
@@ -96,7 +97,9 @@ def fragment_list(frags: Fragments, faces: np.ndarray) -> FragmentList:
     vis, rank = _mark(frags.prims.valid.shape[0], prim)
     ntri = len(faces)
     tris = np.concatenate([vis[vis < ntri], np.asarray(frags.clip_tri)]).astype(np.int64)
-    verts, vrank = _mark(int(faces.max()) + 1 if faces.size else 1, faces[tris].reshape(-1))
+    if nverts is None:
+        nverts = int(faces.max()) + 1 if faces.size else 1
+    verts, vrank = _mark(nverts, faces[tris].reshape(-1))
     n, q, m = len(pix), len(vis), len(verts)
     out = FragmentList(np.full(_shape_count(n, 64), mask.size, np.int32), np.zeros(_shape_count(q, 16), np.int32),
                        np.zeros(_shape_count(n, 64), np.int32), np.zeros(_shape_count(m, 16), np.int32), vrank)
@@ -190,6 +193,17 @@ class Surface(NamedTuple):
     setup: PixelSetup
 
 
+def _only(t, *fields):
+    """The NamedTuple ``t`` with every field but ``fields`` set to None (an empty pytree): each
+    array handed to a compiled call costs time, whether it reads it or not."""
+    return type(t)(*(getattr(t, f) if f in fields else None for f in t._fields))
+
+
+def surface_fragments(frags: Fragments) -> Fragments:
+    """``frags`` with only what `surface` reads, to hand to its compiled call."""
+    return frags._replace(tri=None, prim=None, prims=_only(frags.prims, "xs", "ys", "oow", "perm"))
+
+
 def eye_space(vertices, normals, mv, nmat):
     """The vertex shader's ``vVertex = uMVMatrix * vec4(p, 1)`` and ``vNormal = normalize(uNMatrix * n)``."""
     v4 = mat_vec(mv, jnp.concatenate([vertices, jnp.ones_like(vertices[:, :1])], axis=1))
@@ -216,8 +230,7 @@ def surface(interp: str, vertices, normals, face_normals, faces, mv, nmat, frags
     normal = jnp.where(ps.valid[..., None], normalize(vals[..., :3]), 0.0)
     position = vals[..., 3:6]
     # shading per fragment needs only where the fragments go (fewer arrays for each compiled call)
-    ps = PixelSetup(*(getattr(ps, f) if f in ("valid", "top") else None for f in PixelSetup._fields))
-    return Surface(frags.mask, normal, position, normalize(-position), None, None, None, None, ps)
+    return Surface(frags.mask, normal, position, normalize(-position), None, None, None, None, _only(ps, "valid", "top"))
 
 
 def gouraud(vertex_color, surf: Surface):

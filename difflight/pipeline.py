@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import functools
 import warnings
-import weakref
 from typing import Callable, NamedTuple
 
 import jax
@@ -33,20 +32,7 @@ def params_of(scene: Scene) -> dict:
     ``toon_thresholds`` (3,), and ``light_direction`` (3,) for a directional light or
     ``light_position`` (3,) for a point light (world space).
     """
-    cached = _PARAMS.get(scene)
-    if cached is None:  # one transfer per scene, not one per array and call
-        m, li = scene.material, scene.light
-        p = {"color": m.color, "ambient": m.ambient_rgb, "shininess": m.shininess, "k": m.k,
-             "toon_levels": m.toon_levels, "toon_thresholds": m.toon_thresholds}
-        if li.kind == "directional":
-            p["light_direction"] = li.direction
-        else:
-            p["light_position"] = li.position
-        cached = _PARAMS[scene] = jax.device_put({k: np.asarray(v, np.float32) for k, v in p.items()})
-    return dict(cached)
-
-
-_PARAMS: "weakref.WeakKeyDictionary[Scene, dict]" = weakref.WeakKeyDictionary()
+    return dict(scene.device["params"])  # transferred once per scene (`Scene.device`)
 
 
 class Fixed(NamedTuple):
@@ -69,17 +55,10 @@ def _surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, fl
     return interp_mod.surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, fl)
 
 
-def _for_surface(frags: raster.Fragments) -> raster.Fragments:
-    """``frags`` with only what `interpolate.surface` reads (fewer arrays to hand to its compiled call)."""
-    p = frags.prims
-    return frags._replace(tri=None, prim=None, prims=raster.Prims(
-        *(getattr(p, f) if f in ("xs", "ys", "oow", "perm") else None for f in raster.Prims._fields)))
-
-
 def fixed_of(scene: Scene, frags: raster.Fragments | None = None) -> Fixed:
     """Rasterize once and precompute the per-pixel geometry of the scene's interpolation model."""
     frags = rasterize_scene(scene) if frags is None else frags
-    fl = interp_mod.fragment_list(frags, scene.mesh.faces)
+    fl = interp_mod.fragment_list(frags, scene.mesh.faces, len(scene.mesh.vertices))
     if fl.pix[0] == scene.width * scene.height:
         warnings.warn(f"{scene.source}: nothing visible: the mesh covers no pixel "
                       "(check camera.eye, camera.target, camera.near/far and the mesh transform)", UserWarning, stacklevel=3)
@@ -87,7 +66,7 @@ def fixed_of(scene: Scene, frags: raster.Fragments | None = None) -> Fixed:
     interp = scene.material.interp
     face_normals = scene.mesh.device_face_normals if interp == "flat" else np.zeros((0, 3), np.float32)  # only flat uses them
     surf = _surface(interp, m["vertices"], m["normals"], face_normals, m["faces"], d["mv"], d["normal"],
-                    _for_surface(frags), jax.device_put(fl))
+                    interp_mod.surface_fragments(frags), jax.device_put(fl))
     return Fixed(surf, d["view"], d["background"])
 
 
@@ -117,6 +96,11 @@ def _check_params(scene: Scene, params: dict) -> None:
         raise InputError(f"params: expected names among {', '.join(PARAM_NAMES)}, got {', '.join(unknown)}")
 
 
+def _config(scene: Scene) -> tuple:
+    """(model, interp, light kind): the static part of a shading call."""
+    return scene.material.model, scene.material.interp, scene.light.kind
+
+
 def renderer(scene: Scene) -> Callable[[dict], jax.Array]:
     """A pure function ``f(params) -> (H, W, 3) float32`` with the scene's geometry and camera fixed.
 
@@ -126,7 +110,7 @@ def renderer(scene: Scene) -> Callable[[dict], jax.Array]:
     """
     fixed = fixed_of(scene)
     defaults = params_of(scene)
-    cfg = (scene.material.model, scene.material.interp, scene.light.kind)
+    cfg = _config(scene)
 
     def f(params: dict):
         _check_params(scene, params)
@@ -152,8 +136,7 @@ def render_unorm8(scene: Scene) -> np.ndarray:
     The same bytes as ``to_unorm8(render(scene))``, shaded and quantized in one compiled call,
     with a quarter of the read-back.
     """
-    cfg = (scene.material.model, scene.material.interp, scene.light.kind)
-    return np.array(_shade_unorm8(*cfg, fixed_of(scene), params_of(scene)))  # writable, as numpy callers expect
+    return np.array(_shade_unorm8(*_config(scene), fixed_of(scene), params_of(scene)))  # writable, as numpy callers expect
 
 
 def coverage(scene: Scene) -> np.ndarray:

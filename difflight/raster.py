@@ -222,12 +222,11 @@ class Prims(NamedTuple):
 
     Index p < T is triangle p drawn unclipped (valid only if it needed no clipping); index
     T + 7 s + j is fan triangle j of the s-th clipped triangle. Two vertex orders: the
-    counter-clockwise one for coverage (X, Y), and the driver's setup order for the planes of
-    depth and attributes (xs, ys, oow, zplane), with ``perm`` mapping setup corner -> prim corner.
+    counter-clockwise one for coverage (the snapped corners, set up as `cover`), and the
+    driver's setup order for the planes of depth and attributes (xs, ys, oow, zplane), with
+    ``perm`` mapping setup corner -> prim corner.
     """
 
-    X: jax.Array  # (P, 3) int64 snapped window x (1/256 px), counter-clockwise
-    Y: jax.Array  # (P, 3) int64
     xs: jax.Array  # (P, 3) float32 window x, setup order
     ys: jax.Array  # (P, 3) float32 window y
     oow: jax.Array  # (P, 3) float32 1 / clip w
@@ -288,7 +287,7 @@ def _setup(w, win, valid, width, height):
     job_class = jnp.where(n > SINGLE, len(AREAS), jnp.asarray(_CLASS)[jnp.minimum(n, SINGLE)])
     job_class = jnp.where(valid, job_class, -1).astype(jnp.int8)
     job = _job_rows(i0, j0, jnp.maximum(w, 1), h)
-    return Prims(X, Y, xs, ys, oow, perm, zplane, bbox, cover, job, job_class, valid)
+    return Prims(xs, ys, oow, perm, zplane, bbox, cover, job, job_class, valid)
 
 
 @functools.partial(jax.jit, static_argnames=("width", "height"))
@@ -356,14 +355,6 @@ def plane_eval(coef, i, j):
 # --- coverage and depth ---------------------------------------------------------------------
 
 
-def _edges(X, Y, sx, sy):
-    """Edge functions of the three edges (v1->v2, v2->v0, v0->v1) at samples; int64, exact."""
-    def e(a, b):
-        return (X[..., b] - X[..., a]) * (sy - Y[..., a]) - (Y[..., b] - Y[..., a]) * (sx - X[..., a])
-
-    return e(1, 2), e(2, 0), e(0, 1)
-
-
 def _tie_bias(X, Y):
     """(..., 3) 0 for edges that own their samples under the tie rule, -1 for the others."""
     out = []
@@ -394,8 +385,8 @@ def _depth_key(z):
     return jnp.round(mul(jnp.clip(z, 0.0, 1.0), jnp.full(z.shape, DEPTH_MAX, jnp.float32))).astype(jnp.int64)
 
 
-@functools.partial(jax.jit, static_argnames=("area", "width", "height"), donate_argnames=("buf",))
-def _cover(buf, table, order, idx, box, *, area: int, width: int, height: int):
+@functools.partial(jax.jit, static_argnames=("area", "width"), donate_argnames=("buf",))
+def _cover(buf, table, order, idx, box, *, area: int, width: int):
     """Depth-test the jobs ``idx`` (nchunks, n) into ``buf``.
 
     ``table`` (P, 12) is `Prims.cover`, ``order`` (P,) the primitives' draw order. A job is a
@@ -616,14 +607,15 @@ def _job_rows(i0, j0, w, h):
     return xp.stack([f[0], f[1], f[2], np.float32(1.0) / f[2], f[3]], axis=1)
 
 
-def _jobs(prims: "Prims", job_class: np.ndarray):
+def _jobs(prims: "Prims"):
     """[(area, prim ids (J,), job rows (J, 5))]: the valid primitives' jobs, grouped by class.
 
-    ``job_class`` (P,) int8 is each primitive's class (`Prims.job_class`): -1 where it draws
-    nothing, `len(AREAS)` where its box is cut into tiles. Grouping sorts these small ints (a
-    radix sort); the tiles of the few large primitives are found here.
+    `Prims.job_class` gives each primitive's class: -1 where it draws nothing, `len(AREAS)`
+    where its box is cut into tiles. Grouping sorts these small ints (a radix sort); the tiles
+    of the few large primitives are found here.
     """
     ncls = len(AREAS)
+    job_class = np.asarray(prims.job_class)
     pid = np.flatnonzero((job_class >= 0) & (job_class < ncls)).astype(np.int32)
     rows, cls = np.asarray(prims.job)[pid], job_class[pid]
     big = np.flatnonzero(job_class == ncls)
@@ -694,15 +686,14 @@ def rasterize(clip, faces, width: int, height: int) -> Fragments:
         padded = _pad(cl_ids, ncl)
         cl_mask = np.where(padded >= 0, tri_mask[np.maximum(padded, 0)], 0).astype(np.int32)
         recipe, prims, order = _prepare(clip, faces, ~culled & ~needs, padded, cl_mask, width=width, height=height)
-        job_class = np.asarray(prims.job_class)
         buf = _empty(width * height)
-        for area, ids, box in _jobs(prims, job_class):
+        for area, ids, box in _jobs(prims):
             nchunks = -(-len(ids) * area // _CHUNK)  # steps of at most _CHUNK samples
             n = _shape_count(-(-len(ids) // nchunks))
             grid = _pad(ids, n * nchunks).reshape(nchunks, n)
             boxes = np.zeros((n * nchunks, 5), np.float32)
             boxes[:, 2:4] = 1.0  # padding: a 1-wide box of no samples
             boxes[: len(box)] = box
-            buf = _cover(buf, prims.cover, order, grid, boxes.reshape(nchunks, n, 5), area=area, width=width, height=height)
+            buf = _cover(buf, prims.cover, order, grid, boxes.reshape(nchunks, n, 5), area=area, width=width)
         tri, mask, prim = _resolve(buf, clip_slot, width=width, height=height, ntri=ntri)
         return Fragments(tri, mask, prim, prims, recipe, jnp.asarray(np.maximum(padded, 0)))

@@ -161,10 +161,19 @@ class Scene:
 
     @functools.cached_property
     def device(self) -> dict:
-        """The matrices (``mv``, ``projection``, ``normal``, ``view``) and the ``background`` as JAX
-        arrays, transferred once (for the renderer)."""
+        """What the renderer reads, as JAX arrays, transferred once: the matrices (``mv``,
+        ``projection``, ``normal``, ``view``), the ``background``, and ``params``, the material
+        and light as `difflight.params_of` gives them."""
+        m, li = self.material, self.light
+        params = {"color": m.color, "ambient": m.ambient_rgb, "shininess": m.shininess, "k": m.k,
+                  "toon_levels": m.toon_levels, "toon_thresholds": m.toon_thresholds}
+        if li.kind == "directional":
+            params["light_direction"] = li.direction
+        else:
+            params["light_position"] = li.position
         return jax.device_put({"mv": self.mv_matrix, "projection": self.projection, "normal": self.normal_matrix,
-                               "view": self.view_matrix, "background": np.asarray(self.background, np.float32)})
+                               "view": self.view_matrix, "background": np.asarray(self.background, np.float32),
+                               "params": {k: np.asarray(v, np.float32) for k, v in params.items()}})
 
     def with_overrides(self, **kw) -> "Scene":
         """A copy with material fields (model, interp, color, ...) or ``size`` replaced."""

@@ -48,16 +48,18 @@ def mesh_of(kind: str, count: int) -> dl.Mesh:
     return dl.make_mesh(v, f, name="teapot")
 
 
+def seconds(fn) -> float:
+    """Wall seconds of one call ``fn()``."""
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
+
+
 def timed(fn, repeat: int, warmup: int = 1) -> float:
     """Median seconds of ``fn()`` over ``repeat`` calls after ``warmup`` calls."""
     for _ in range(warmup):
         fn()
-    times = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
+    return statistics.median(seconds(fn) for _ in range(repeat))
 
 
 def timed_pair(fn_a, fn_b, repeat: int):
@@ -65,13 +67,9 @@ def timed_pair(fn_a, fn_b, repeat: int):
     interleaved after one warm-up each: on a shared machine whose speed drifts, both sides of
     each ratio see the same moment."""
     fn_a(), fn_b()
-    ta, tb = [], []
-    for _ in range(repeat):
-        for fn, out in ((fn_a, ta), (fn_b, tb)):
-            t = time.perf_counter()
-            fn()
-            out.append(time.perf_counter() - t)
-    return statistics.median(ta), statistics.median(tb), statistics.median(a / b for a, b in zip(ta, tb))
+    rounds = [(seconds(fn_a), seconds(fn_b)) for _ in range(repeat)]
+    return (statistics.median(a for a, _ in rounds), statistics.median(b for _, b in rounds),
+            statistics.median(a / b for a, b in rounds))
 
 
 def peak_rss_mb() -> float:
@@ -94,9 +92,7 @@ def bench_render(rows, quick: bool, repeat: int):
                 if count >= 1_000_000 and size < 1024 and quick:
                     continue
                 scene = scene_of(mesh, size)
-                t0 = time.perf_counter()
-                dl.render_unorm8(scene)
-                cold = time.perf_counter() - t0
+                cold = seconds(lambda: dl.render_unorm8(scene))
                 ours, gl, ratio = timed_pair(lambda: dl.render_unorm8(scene), lambda: reference.render(scene), repeat)
                 covered = int(dl.coverage(scene).sum())
                 rows.append({"bench": "render", "mesh": kind, "triangles": int(len(mesh.faces)), "size": f"{size}x{size}",
@@ -112,9 +108,7 @@ def bench_grad(rows, repeat: int):
         target = f({"color": jnp.array([0.3, 0.6, 0.4])})
         p = dl.params_of(scene)
         g = jax.jit(jax.grad(lambda q: jnp.mean((f(q) - target) ** 2)))
-        t0 = time.perf_counter()
-        jax.block_until_ready(g(p))
-        cold = time.perf_counter() - t0
+        cold = seconds(lambda: jax.block_until_ready(g(p)))
         warm = timed(lambda: jax.block_until_ready(g(p)), 5 * repeat)  # cheap calls: more of them, a steadier median
         rows.append({"bench": "gradient (all material parameters)", "size": f"{size}x{size}", "triangles": 10_000,
                      "difflight_ms": warm * 1e3, "first_call_s": cold})
@@ -126,19 +120,14 @@ def bench_fit(rows):
         scene = scene_of(mesh_of("torus", 10_000), size)
         true = scene.with_overrides(color=(0.3, 0.6, 0.4), shininess=45.0)
         target = reference.render_rgba(true)
+        run = lambda: fit_mod.fit(scene, target, fit=["color", "shininess"])  # noqa: E731
         t0 = time.perf_counter()
-        r = fit_mod.fit(scene, target, fit=["color", "shininess"])
+        r = run()
         cold = time.perf_counter() - t0
-        warm = statistics.median(_fit_time(scene, target) for _ in range(3))
+        warm = statistics.median(seconds(run) for _ in range(3))
         rows.append({"bench": "fit color+shininess (LM)", "size": f"{size}x{size}", "triangles": 10_000,
                      "cold_s": cold, "warm_s": warm, "steps": r.steps, "success": r.success})
         print(_fmt_row(rows[-1]), flush=True)
-
-
-def _fit_time(scene, target):
-    t = time.perf_counter()
-    fit_mod.fit(scene, target, fit=["color", "shininess"])
-    return time.perf_counter() - t
 
 
 def bench_vmap(rows, repeat: int):
