@@ -609,8 +609,13 @@ def _pad(ids: np.ndarray, n: int) -> np.ndarray:
 
 @jit(static_argnames=("width", "height"))
 def _prepare(clip, faces, direct, cl_ids, cl_mask, *, width, height):
-    """Clip what needs clipping, set up every primitive, and give each its draw order."""
+    """Clip what needs clipping, set up every primitive, and give each its draw order.
+
+    ``direct`` (T,) bool: the triangles drawn unclipped; None: all of them (nothing to clip).
+    """
     ntri = faces.shape[0]
+    if direct is None:
+        direct = jnp.ones(ntri, bool)
     recipe, cl_pos = clip_triangles(clip[faces[jnp.maximum(cl_ids, 0)]], cl_mask)
     recipe = recipe._replace(valid=recipe.valid & (cl_ids >= 0)[:, None])
     corners = _setup_all(clip, faces, direct, cl_pos, recipe, width=width, height=height)
@@ -709,12 +714,16 @@ def estimate_bytes(ntri: int, width: int, height: int) -> int:
 
 def available_bytes() -> int:
     """Memory available to this process now (``MemAvailable``), or the physical memory."""
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
+    try:  # one read and no line loop: this runs before every render
+        fd = os.open("/proc/meminfo", os.O_RDONLY)
+        try:
+            data = os.read(fd, 1 << 14)
+        finally:
+            os.close(fd)
+        at = data.find(b"MemAvailable:")
+        if at >= 0:
+            return int(data[at + len(b"MemAvailable:"):data.index(b"kB", at)]) * 1024
+    except (OSError, ValueError):
         pass
     return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
 
@@ -725,6 +734,15 @@ def check_memory(ntri: int, width: int, height: int) -> None:
     if need > have:
         raise InputError(f"scene: expected a scene that fits in memory: {ntri} triangles at {width}x{height} need about "
                          f"{need / 2**30:.1f} GiB, {have / 2**30:.1f} GiB available")
+
+
+# Up to this many triangles, the set-up is started before the clip codes are read, as if no
+# triangle needed clipping or culling, and redone in full if one did: the device need not wait
+# for the host's round trip. Not where the last rasterization of as many triangles at the
+# same size needed clipping (a scene drawn again mostly needs it again), nor beyond this
+# size, where a wasted set-up would cost far more than the round trip.
+SPECULATE = 200_000
+_CLIPPED: dict = {}  # (triangles, width, height) -> the last such rasterization clipped or culled a triangle
 
 
 def rasterize(clip, faces, width: int, height: int) -> Fragments:
@@ -738,24 +756,37 @@ def rasterize(clip, faces, width: int, height: int) -> Fragments:
     with jax.enable_x64(True):
         clip, faces = jnp.asarray(clip, jnp.float32), jnp.asarray(faces, jnp.int32)
         ntri = faces.shape[0]
-        tri_mask = np.asarray(_tri_codes(clip, faces)).astype(np.int32)
+        codes = _tri_codes(clip, faces)
+        none, key = np.zeros(0, np.int32), (ntri, width, height)
+        speculate = ntri <= SPECULATE and not _CLIPPED.get(key, False)
+        if speculate:  # set up as if nothing needed clipping while the codes come back
+            recipe, corners, order = _prepare(clip, faces, None, none, none, width=width, height=height)
+            prims = _setup(corners, width=width, height=height)
+        tri_mask = np.asarray(codes).astype(np.int32)
         culled = tri_mask < 0  # all three vertices outside one plane
         needs = tri_mask > 0
         cl_ids = np.flatnonzero(needs).astype(np.int32)
         clip_slot = np.full(ntri, -1, np.int32)
         clip_slot[cl_ids] = np.arange(len(cl_ids), dtype=np.int32)
-        ncl = _pow2(len(cl_ids)) if len(cl_ids) else 0
-        padded = _pad(cl_ids, ncl)
-        cl_mask = np.where(padded >= 0, tri_mask[np.maximum(padded, 0)], 0).astype(np.int32)
-        recipe, corners, order = _prepare(clip, faces, ~culled & ~needs, padded, cl_mask, width=width, height=height)
-        prims = _setup(corners, width=width, height=height)
+        padded, clipped = none, bool(tri_mask.any())
+        if len(_CLIPPED) > 64:
+            _CLIPPED.clear()
+        _CLIPPED[key] = clipped
+        if clipped or not speculate:
+            padded = _pad(cl_ids, _pow2(len(cl_ids)) if len(cl_ids) else 0)
+            cl_mask = np.where(padded >= 0, tri_mask[np.maximum(padded, 0)], 0).astype(np.int32)
+            recipe, corners, order = _prepare(clip, faces, ~culled & ~needs, padded, cl_mask, width=width, height=height)
+            prims = _setup(corners, width=width, height=height)
         buf = _empty(width * height)  # cleared while the host lists the bands
         band_prim, band_first = _band_list(np.asarray(prims.nbands))
         packed, row0 = _bands(prims.snapped, prims.bbox, band_prim, band_first)
         bands = (*_unpack(packed), row0, band_prim)
         # the counts on the host, from the spans it reads anyway: on the device the sum would
         # be a loop of its own that recomputes every span
-        count = (np.asarray(packed) & ((1 << _SPAN_BITS) - 1)).sum(axis=1, dtype=np.int32)
+        rows = np.asarray(packed) & ((1 << _SPAN_BITS) - 1)
+        count = rows[:, 0].copy()
+        for r in range(1, BAND):  # column adds: numpy's sum along a short axis costs several times more
+            count += rows[:, r]
         for area, ids, k0 in _jobs(count):
             nchunks = -(-len(ids) * area // _CHUNK)  # steps of at most _CHUNK samples
             n = _shape_count(-(-len(ids) // nchunks))

@@ -838,3 +838,36 @@ def test_degenerate_triangles_skipped():
     tiny = np.array([[0.0, 0.0, 0, 1], [1e-5, 0.0, 0, 1], [0.0, 1.0, 0, 1]], np.float32)
     fr3 = as_np(rasterize(tiny, np.array([[0, 1, 2]], np.int32), W, H))
     assert not fr3.mask.any()
+
+
+def test_speculative_setup_matches_full_setup(monkeypatch):
+    """Set-up started before the clip codes are read (as if nothing needed clipping) gives what
+    the full set-up gives, also when the guess is wrong: a scene that needs clipping drawn right
+    after one of the same size that did not, a culled triangle, and the way back."""
+    from difflight import raster
+
+    W = H = 32
+    proj = perspective(math.radians(60), 1.0, 0.5, 10.0).astype(np.float32)
+    eye = np.eye(4, dtype=np.float32)
+    inside = [[-1.0, -1.0, -4.0], [1.0, -1.2, -4.5], [0.2, 1.0, -3.5]]
+    scenes = {
+        "inside": inside + [[-0.5, -0.5, -5.0], [0.8, -0.4, -5.0], [0.0, 0.6, -5.0]],
+        "near": inside + [[-1.0, -1.0, -0.2], [1.0, -1.0, -3.0], [0.0, 1.0, -3.0]],  # crosses near
+        "culled": inside + [[-1.0, -1.0, 2.0], [1.0, -1.0, 2.0], [0.0, 1.0, 3.0]],  # behind the eye
+        "wide": inside + [[-40.0, -1.0, -4.0], [40.0, -1.0, -4.0], [0.0, 3.0, -4.0]],  # crosses x and y
+    }
+    faces = np.array([[0, 1, 2], [3, 4, 5]], np.int32)
+
+    def draw(name):
+        clip = np.asarray(clip_positions(np.array(scenes[name], np.float32), eye, proj))
+        fr = rasterize(clip, faces, W, H)
+        return [np.asarray(a) for a in (fr.tri, fr.mask, fr.prim, fr.depth, fr.bary)]
+
+    order = ["inside", "near", "near", "inside", "culled", "inside", "wide", "inside", "inside"]
+    monkeypatch.setattr(raster, "_CLIPPED", {})
+    fast = [draw(name) for name in order]
+    monkeypatch.setattr(raster, "SPECULATE", 0)  # never set up before the codes are read
+    for name, got in zip(order, fast):
+        want = draw(name)
+        assert all(np.array_equal(g, w) for g, w in zip(got, want)), name
+    assert fast[1][1].any() and fast[6][1].any()  # the clipped scenes draw something
