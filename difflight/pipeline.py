@@ -55,19 +55,25 @@ def _surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, fl
     return interp_mod.surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, fl)
 
 
-def fixed_of(scene: Scene, frags: raster.Fragments | None = None) -> Fixed:
-    """Rasterize once and precompute the per-pixel geometry of the scene's interpolation model."""
+def _surface_inputs(scene: Scene, frags: raster.Fragments | None, stacklevel: int) -> tuple:
+    """Rasterize (unless ``frags`` is given) and list the fragments: `interpolate.surface`'s
+    arguments after ``interp``."""
     frags = rasterize_scene(scene) if frags is None else frags
     fl = interp_mod.fragment_list(frags, scene.mesh.faces, len(scene.mesh.vertices))
     if fl.pix[0] == scene.width * scene.height:
         warnings.warn(f"{scene.source}: nothing visible: the mesh covers no pixel "
-                      "(check camera.eye, camera.target, camera.near/far and the mesh transform)", UserWarning, stacklevel=3)
+                      "(check camera.eye, camera.target, camera.near/far and the mesh transform)", UserWarning,
+                      stacklevel=stacklevel + 1)
     m, d = scene.mesh.device, scene.device
-    interp = scene.material.interp
-    face_normals = scene.mesh.device_face_normals if interp == "flat" else np.zeros((0, 3), np.float32)  # only flat uses them
-    surf = _surface(interp, m["vertices"], m["normals"], face_normals, m["faces"], d["mv"], d["normal"],
-                    interp_mod.surface_fragments(frags), fl)  # numpy: moved with the call
-    return Fixed(surf, d["view"], d["background"])
+    face_normals = scene.mesh.device_face_normals if scene.material.interp == "flat" else np.zeros((0, 3), np.float32)  # only flat uses them
+    return (m["vertices"], m["normals"], face_normals, m["faces"], d["mv"], d["normal"],
+            interp_mod.surface_fragments(frags), fl)  # numpy: moved with the call
+
+
+def fixed_of(scene: Scene, frags: raster.Fragments | None = None) -> Fixed:
+    """Rasterize once and precompute the per-pixel geometry of the scene's interpolation model."""
+    surf = _surface(scene.material.interp, *_surface_inputs(scene, frags, stacklevel=3))
+    return Fixed(surf, scene.device["view"], scene.device["background"])
 
 
 def shade(model: str, interp: str, light: str, fixed: Fixed, params: dict):
@@ -137,17 +143,23 @@ def render(scene: Scene) -> np.ndarray:
 
 
 @jit(static_argnums=(0, 1, 2))
-def _shade_unorm8(model, interp, light, fixed, params):
+def _render_unorm8(model, interp, light, vertices, normals, face_normals, faces, mv, nmat, frags, fl, light_matrix,
+                   background, params):
+    surf = interp_mod.surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, fl)
+    fixed = Fixed(surf, light_matrix, background)
     return finish_unorm8(_fragment_colors(model, interp, light, fixed, params), *_layout(fixed))
 
 
 def render_unorm8(scene: Scene) -> np.ndarray:
     """Render a scene to the 8-bit framebuffer GL would read back: (H, W, 3) uint8, top row first.
 
-    The same bytes as ``to_unorm8(render(scene))``, shaded and quantized in one compiled call,
-    with a quarter of the read-back.
+    The same bytes as ``to_unorm8(render(scene))``. After rasterization, the per-pixel geometry,
+    the shading and the quantization are one compiled call (nothing is kept for another set of
+    parameters, as `renderer` keeps it), with a quarter of the read-back.
     """
-    return np.array(_shade_unorm8(*_config(scene), fixed_of(scene), params_of(scene)))  # writable, as numpy callers expect
+    d = scene.device
+    return np.array(_render_unorm8(*_config(scene), *_surface_inputs(scene, None, stacklevel=2), d["view"], d["background"],
+                                   params_of(scene)))  # writable, as numpy callers expect
 
 
 def coverage(scene: Scene) -> np.ndarray:
