@@ -99,11 +99,12 @@ def fragment_list(frags: Fragments, faces: np.ndarray, nverts: int | None = None
     tris = np.concatenate([vis[vis < ntri], np.asarray(frags.clip_tri)]).astype(np.int64)
     if nverts is None:
         nverts = int(faces.max()) + 1 if faces.size else 1
-    verts, vrank = _mark(nverts, faces[tris].reshape(-1))
+    verts, vrank = _mark(nverts, np.take(faces, tris, axis=0).reshape(-1))
     n, q, m = len(pix), len(vis), len(verts)
     out = FragmentList(np.full(_shape_count(n, 64), mask.size, np.int32), np.zeros(_shape_count(q, 16), np.int32),
                        np.zeros(_shape_count(n, 64), np.int32), np.zeros(_shape_count(m, 16), np.int32), vrank)
-    out.pix[:n], out.vis[:q], out.prim[:n], out.verts[:m] = pix, vis, rank[prim], verts
+    out.pix[:n], out.vis[:q], out.verts[:m] = pix, vis, verts
+    np.take(rank, prim, out=out.prim[:n])  # np.take: faster than indexing
     return out
 
 

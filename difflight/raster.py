@@ -685,9 +685,9 @@ def _jobs(count: np.ndarray):
     """
     count = np.asarray(count)
     band = np.flatnonzero(count).astype(np.int32)
-    c = count[band]
+    c = np.take(count, band)  # np.take: faster than indexing
     long = c > SINGLE
-    cls = _CLASS[np.minimum(c, SINGLE)]
+    cls = np.take(_CLASS, np.minimum(c, SINGLE))
     k0 = np.zeros(len(band), np.float32)
     if long.any():  # cut: full jobs of SINGLE samples, then the rest
         lb, lc = band[long], c[long]
@@ -699,7 +699,7 @@ def _jobs(count: np.ndarray):
         k0 = np.concatenate([k0[~long], (piece * SINGLE).astype(np.float32)])
         cls = np.concatenate([cls[~long], _CLASS[np.minimum(rest, SINGLE)]])
     srt = np.argsort(cls, kind="stable")
-    band, k0 = band[srt], k0[srt]
+    band, k0 = np.take(band, srt), (np.take(k0, srt) if long.any() else k0)
     ends = np.cumsum(np.bincount(cls, minlength=len(AREAS)))
     return [(int(AREAS[g]), band[ends[g] - n: ends[g]], k0[ends[g] - n: ends[g]])
             for g, n in enumerate(np.diff(ends, prepend=0)) if n]
