@@ -56,7 +56,7 @@ import numpy as np
 from jax import lax
 
 from .errors import InputError
-from .fp32 import fma, hold, jit, mat_vec, mul
+from .fp32 import fma, jit, mat_vec, mul
 
 SUBPIXEL_BITS = 8
 ONE = 1 << SUBPIXEL_BITS  # one pixel in fixed point
@@ -475,25 +475,19 @@ def _cover(buf, bands, zplane, order, idx, k0, *, area: int, width: int):
         ids, start = job
         ids = jnp.maximum(ids, 0)
         p, lo_b, n_b = prim[ids], lo[ids], n[ids]  # (n,), (n, BAND), (n, BAND)
+        s = [jnp.zeros_like(n_b[:, :1])]  # per job: where each row starts (S_r)
+        for r in range(1, BAND + 1):
+            s.append(s[-1] + n_b[:, r - 1:r])
         k = start[:, None] + kf
-
-        def place(k, lo_b, n_b, r0):  # each sample's pixel (i, j), as (2, n, area)
-            s = [jnp.zeros_like(n_b[:, :1])]  # per job: where each row starts (S_r)
-            for r in range(1, BAND):
-                s.append(s[-1] + n_b[:, r - 1:r])
-            pi, pj = k + lo_b[:, :1], jnp.broadcast_to(r0[:, None], k.shape)
-            for r in range(1, BAND):
-                passed = k >= s[r]
-                pi = pi + jnp.where(passed, (lo_b[:, r:r + 1] - s[r]) - (lo_b[:, r - 1:r] - s[r - 1]), 0.0)
-                pj = pj + passed.astype(f32)
-            return jnp.stack([pi, pj])
-
-        # computed once: the depth key and the pixel index both read it
-        pi, pj = hold(place, k, lo_b, n_b, row0[ids])
+        pi, pj = k + lo_b[:, :1], jnp.broadcast_to(row0[ids][:, None], k.shape)
+        for r in range(1, BAND):
+            passed = k >= s[r]
+            pi = pi + jnp.where(passed, (lo_b[:, r:r + 1] - s[r]) - (lo_b[:, r - 1:r] - s[r - 1]), 0.0)
+            pj = pj + passed.astype(f32)
         zp = zplane[p]
         z = plane_eval((zp[:, 0:1], zp[:, 1:2], zp[:, 2:3]), pi, pj)
         d = _depth_key(z)
-        inside = (k < jnp.sum(n_b, axis=1, keepdims=True)) & (d < DEPTH_MAX)  # LESS against the cleared depth 1.0
+        inside = (k < s[BAND]) & (d < DEPTH_MAX)  # LESS against the cleared depth 1.0
         # a sample that is not drawn scatters the empty key (a no-op for min) to wherever its
         # index points: the index needs no coverage or depth, which XLA would compute twice
         key = jnp.where(inside, (d << 32) | order[p][:, None], _EMPTY)
