@@ -11,16 +11,6 @@ settings.register_profile("difflight", derandomize=True, deadline=None, print_bl
 settings.load_profile("difflight")
 
 
-@pytest.fixture(scope="session", autouse=True)
-def _own_compilation_cache(tmp_path_factory):
-    """In-process command-line runs keep JAX's persistent compilation cache (`difflight.cli`), which
-    then stays on for the rest of the session: point it at a directory of this session's own,
-    not at the user's ~/.cache, where other versions of difflight left their programs."""
-    from difflight import cli
-
-    cli.CACHE_DIR = str(tmp_path_factory.mktemp("jax-cache"))
-
-
 @pytest.fixture(scope="session")
 def gl():
     """The GL reference module, with a working driver."""
