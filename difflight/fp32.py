@@ -286,26 +286,24 @@ def fence(x, ndim: int = 1):
     return y.reshape(x.shape)
 
 
-def hold(fn, *args):
-    """``fn(*args)``, computed once, as `fence` makes a value, at the cost of a copy at most (a
-    (130k, 6) fence costs about 0.6 ms, this about 0.05): the result of a conditional, which XLA
-    neither fuses into its consumers nor duplicates. ``fn`` runs inside it, so XLA fuses what
-    produces ``args`` (a gather, say) into their own loops, not into a copy of ``fn``'s result.
-
-    Exact: both branches compute ``fn(*args)`` (the second, taken only if the first
-    floating-point argument's first value is NaN, through `_keep`; with two identical branches
-    XLA would drop the conditional). ``fn`` returns one floating-point array.
+def hold(x):
+    """``x``, computed once, as `fence` makes it, at the cost of a copy at most (a (130k, 6)
+    fence costs about 0.6 ms, this about 0.05): the result of a conditional, which XLA neither
+    fuses into its consumers nor duplicates. Exact: both branches give ``x`` (the second, taken
+    only if ``x``'s first value is NaN, is `_keep`; with two identical branches XLA would drop
+    the conditional).
 
     Under ``jax.vmap`` the predicate is batched and the conditional becomes a select, which XLA
     fuses like any other operation: the value stays exact but is no longer held. So it serves
     what is computed once per scene (`difflight.interpolate.surface`); what a fit or a loss
     landscape batches or differentiates uses `fence`.
     """
-    x = next((a for a in args if jnp.issubdtype(a.dtype, jnp.floating) and a.size), None)
-    if _PLAIN[0] or x is None:
-        return fn(*args)
+    if not jnp.issubdtype(x.dtype, jnp.floating):
+        raise TypeError(f"hold: expected a floating-point array, got {x.dtype}")
+    if _PLAIN[0] or x.ndim == 0 or x.size == 0:
+        return x
     first = x.reshape(-1)[0]
-    return lax.cond(first == first, fn, lambda *a: _keep(fn(*a)), *args)
+    return lax.cond(first == first, lambda v: v, _keep, x)
 
 
 def reflect(i, n):

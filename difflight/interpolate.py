@@ -117,8 +117,8 @@ def pixel_setup(frags: Fragments, fl: FragmentList) -> PixelSetup:
     safe = jnp.where(valid, pix, 0)
     j, i = (safe // w).astype(jnp.int32), (safe % w).astype(jnp.int32)
     xs, ys, oow, perm = (a[vis] for a in (pr.xs, pr.ys, pr.oow, pr.perm))
-    geom = hold(plane_geometry, xs, ys)  # once per primitive (`difflight.fp32.hold`)
-    wcoef = hold(lambda g, o: jnp.stack(plane_from_geometry(g, o), axis=-1), geom, oow)[prim]  # gathered once
+    geom = hold(plane_geometry(xs, ys))  # once per primitive (`difflight.fp32.hold`)
+    wcoef = hold(jnp.stack(plane_from_geometry(geom, oow), axis=-1))[prim]  # gathered once
     q = plane_eval(tuple(wcoef[:, k] for k in range(3)), i, j)
     inv_w = jnp.float32(1.0) / jnp.where(valid, q, 1.0)
     top = jnp.where(valid, (h - 1 - j) * w + i, h * w).astype(jnp.int32)
@@ -142,24 +142,19 @@ def _prim_corner_values(ps: PixelSetup, corner_attr, ntri: int):
     return jnp.take_along_axis(vals, ps.perm[..., None], axis=1)
 
 
-def _once(held: bool, ndim: int, fn, *args):
-    """``fn(*args)`` computed once: `difflight.fp32.hold` if ``held``, else `difflight.fp32.fence`."""
-    return hold(fn, *args) if held else fence(fn(*args), ndim=ndim)
-
-
-def interpolate_corners(ps: PixelSetup, corner_attr, ntri: int, held: bool = False):
+def interpolate_corners(ps: PixelSetup, corner_attr, ntri: int, once=fence):
     """A varying given per triangle corner -> (N, C) at each fragment (0 for padding).
 
     As llvmpipe: per primitive, the plane of ``a/w`` (set up from the corners); per pixel,
-    ``plane(a/w)(i, j) * (1 / plane(1/w)(i, j))``. ``held``: each step is computed once by
-    `difflight.fp32.hold` (where nothing is batched), else by `difflight.fp32.fence`.
+    ``plane(a/w)(i, j) * (1 / plane(1/w)(i, j))``. ``once``: what computes a value once
+    (`difflight.fp32.fence`, or `difflight.fp32.hold` where nothing is batched).
     """
     vals = _prim_corner_values(ps, corner_attr, ntri)  # (Q, 3, C)
-    a_w = _once(held, 2, lambda v, o: mul(jnp.swapaxes(v, -1, -2), o[:, None, :]), vals, ps.oow)  # (Q, C, 3)
-    coef = _once(held, 2, lambda g, a: jnp.stack(plane_from_geometry(g[:, None, :], a), axis=-1), ps.geom, a_w)  # (Q, C, 3), once per primitive
+    a_w = once(mul(jnp.swapaxes(vals, -1, -2), ps.oow[:, None, :]))  # (Q, C, 3)
+    coef = once(jnp.stack(plane_from_geometry(ps.geom[:, None, :], a_w), axis=-1))  # (Q, C, 3), once per primitive
     coef = coef[ps.prim]  # (N, C, 3), one gather
     out = mul(plane_eval(tuple(coef[..., k] for k in range(3)), ps.i[..., None], ps.j[..., None]), ps.inv_w[..., None])
-    return _once(held, 1, lambda o, v: jnp.where(v[..., None], o, 0.0), out, ps.valid)  # once, not once per consumer
+    return once(jnp.where(ps.valid[..., None], out, 0.0))  # once, not once per consumer
 
 
 def to_pixels(values, ps: PixelSetup, shape, fill=0.0):
@@ -228,12 +223,12 @@ def surface(interp: str, vertices, normals, face_normals, faces, mv, nmat, frags
     if interp == "gouraud":
         return Surface(frags.mask, None, None, None, n, v4[:, :3], normalize(-v4[:, :3]), faces, ps)
     if interp == "phong":
-        varyings = hold(lambda a, b: jnp.concatenate([a, b[:, :3]], axis=1), n, v4)  # vNormal, vVertex.xyz (w is not used)
-        vals = interpolate_corners(ps, lambda t: varyings[faces[t]], faces.shape[0], held=True)
+        varyings = hold(jnp.concatenate([n, v4[:, :3]], axis=1))  # vNormal, vVertex.xyz (w is not used)
+        vals = interpolate_corners(ps, lambda t: varyings[faces[t]], faces.shape[0], once=hold)
     else:  # flat: every corner carries its face's normal (the reference draws unwelded vertices)
         _, fn = eye_space(vertices[:1].repeat(len(face_normals), 0), face_normals, mv, nmat)
         vals = interpolate_corners(ps, lambda t: jnp.concatenate(
-            [jnp.repeat(fn[t][..., None, :], 3, axis=-2), v4[faces[t]][..., :3]], axis=-1), faces.shape[0], held=True)
+            [jnp.repeat(fn[t][..., None, :], 3, axis=-2), v4[faces[t]][..., :3]], axis=-1), faces.shape[0], once=hold)
     position = vals[..., 3:6]
     normal, view = _normalize_pair(vals[..., :3], -position)
     normal = jnp.where(ps.valid[..., None], normal, 0.0)
@@ -244,7 +239,7 @@ def surface(interp: str, vertices, normals, face_normals, faces, mv, nmat, frags
 def _normalize_pair(a, b):
     """``normalize(a), normalize(b)`` (`difflight.fp32.normalize`, bit for bit) for (N, 3)
     vectors, with both 1 / length computed once per fragment (held), not once per component."""
-    r = hold(lambda u, v: jnp.stack([inv_length(u), inv_length(v)], axis=-1), a, b)
+    r = hold(jnp.stack([inv_length(a), inv_length(b)], axis=-1))
     return scale_unit(a, r[:, 0:1]), scale_unit(b, r[:, 1:2])
 
 

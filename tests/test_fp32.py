@@ -85,25 +85,19 @@ def test_stage_jit_keeps_its_options_and_nests():
 
 
 def test_hold_changes_no_value_and_is_computed_once():
-    """`hold(fn, *args)` is ``fn(*args)``, bit for bit (signed zeros, subnormals, infinities, a
-    NaN first or not), under jit, vmap and grad; and compiled, it is a conditional: XLA neither
-    fuses nor duplicates it."""
+    """`hold` is the identity, bit for bit (signed zeros, infinities, NaN first or not), under
+    jit, vmap and grad; and compiled, it is a conditional: XLA neither fuses nor duplicates it."""
     vals = np.array([0.0, -0.0, 1.5, -3e38, 1e-45, np.inf, -np.inf, np.nan], np.float32)
-    ident = lambda v: fp32.hold(lambda u: u, v)  # noqa: E731
     for x in (vals, vals[::-1].copy(), vals.reshape(2, 4)):  # NaN last, NaN first, 2-d
-        for f in (ident, jax.jit(ident)):
+        for f in (fp32.hold, jax.jit(fp32.hold)):
             y = np.asarray(f(jnp.asarray(x)))
             assert y.dtype == x.dtype and y.shape == x.shape
             np.testing.assert_array_equal(np.signbit(y), np.signbit(x))
             np.testing.assert_array_equal(y, x)
     batch = jnp.asarray(np.stack([vals, vals[::-1]]))
-    np.testing.assert_array_equal(np.asarray(jax.vmap(ident)(batch)), np.asarray(batch))
-    # several arguments, not all floating point; the function runs on them as given
-    keep = jnp.asarray(np.array([True, False] * 4))
-    got = jax.jit(lambda v, k: fp32.hold(lambda u, m: jnp.where(m, u, 0.0), v, k))(jnp.asarray(vals), keep)
-    np.testing.assert_array_equal(np.asarray(got), np.where(np.asarray(keep), vals, np.float32(0.0)))
-    g = jax.grad(lambda a: jnp.sum(fp32.hold(lambda u: u * u, a)))(jnp.arange(3.0, dtype=jnp.float32))
+    np.testing.assert_array_equal(np.asarray(jax.vmap(fp32.hold)(batch)), np.asarray(batch))
+    g = jax.grad(lambda a: jnp.sum(fp32.hold(a * a)))(jnp.arange(3.0, dtype=jnp.float32))
     np.testing.assert_array_equal(np.asarray(g), [0.0, 2.0, 4.0])
-    assert fp32.hold(lambda u: u + 1, jnp.zeros((0, 3))).shape == (0, 3)
-    hlo = jax.jit(lambda a: fp32.hold(jnp.sin, a) * 2.0).lower(jnp.ones(8)).compile().as_text()
+    assert fp32.hold(jnp.zeros((0, 3))).shape == (0, 3)
+    hlo = jax.jit(lambda a: fp32.hold(jnp.sin(a)) * 2.0).lower(jnp.ones(8)).compile().as_text()
     assert "conditional(" in hlo
