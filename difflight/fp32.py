@@ -286,26 +286,6 @@ def fence(x, ndim: int = 1):
     return y.reshape(x.shape)
 
 
-def hold(x):
-    """``x``, computed once, as `fence` makes it, at the cost of a copy at most (a (130k, 6)
-    fence costs about 0.6 ms, this about 0.05): the result of a conditional, which XLA neither
-    fuses into its consumers nor duplicates. Exact: both branches give ``x`` (the second, taken
-    only if ``x``'s first value is NaN, is `_keep`; with two identical branches XLA would drop
-    the conditional).
-
-    Under ``jax.vmap`` the predicate is batched and the conditional becomes a select, which XLA
-    fuses like any other operation: the value stays exact but is no longer held. So it serves
-    what is computed once per scene (`difflight.interpolate.surface`); what a fit or a loss
-    landscape batches or differentiates uses `fence`.
-    """
-    if not jnp.issubdtype(x.dtype, jnp.floating):
-        raise TypeError(f"hold: expected a floating-point array, got {x.dtype}")
-    if _PLAIN[0] or x.ndim == 0 or x.size == 0:
-        return x
-    first = x.reshape(-1)[0]
-    return lax.cond(first == first, lambda v: v, _keep, x)
-
-
 def reflect(i, n):
     """GLSL reflect(I, N) = I - (2 dot(N, I)) N, unfused."""
     return i - mul((2.0 * dot(n, i))[..., None], n)

@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .fp32 import fence, hold, inv_length, mat_vec, mul, normalize, scale_unit
+from .fp32 import fence, inv_length, mat_vec, mul, normalize, scale_unit
 from .raster import ClipRecipe, Fragments, _shape_count, apply_recipe, plane_eval, plane_from_geometry, plane_geometry
 
 INTERPS = ("gouraud", "phong", "flat")
@@ -117,8 +117,8 @@ def pixel_setup(frags: Fragments, fl: FragmentList) -> PixelSetup:
     safe = jnp.where(valid, pix, 0)
     j, i = (safe // w).astype(jnp.int32), (safe % w).astype(jnp.int32)
     xs, ys, oow, perm = (a[vis] for a in (pr.xs, pr.ys, pr.oow, pr.perm))
-    geom = hold(plane_geometry(xs, ys))  # once per primitive (`difflight.fp32.hold`)
-    wcoef = hold(jnp.stack(plane_from_geometry(geom, oow), axis=-1))[prim]  # gathered once
+    geom = fence(plane_geometry(xs, ys))  # once per primitive (`difflight.fp32.fence`)
+    wcoef = fence(jnp.stack(plane_from_geometry(geom, oow), axis=-1))[prim]  # gathered once
     q = plane_eval(tuple(wcoef[:, k] for k in range(3)), i, j)
     inv_w = jnp.float32(1.0) / jnp.where(valid, q, 1.0)
     top = jnp.where(valid, (h - 1 - j) * w + i, h * w).astype(jnp.int32)
@@ -142,19 +142,18 @@ def _prim_corner_values(ps: PixelSetup, corner_attr, ntri: int):
     return jnp.take_along_axis(vals, ps.perm[..., None], axis=1)
 
 
-def interpolate_corners(ps: PixelSetup, corner_attr, ntri: int, once=fence):
+def interpolate_corners(ps: PixelSetup, corner_attr, ntri: int):
     """A varying given per triangle corner -> (N, C) at each fragment (0 for padding).
 
     As llvmpipe: per primitive, the plane of ``a/w`` (set up from the corners); per pixel,
-    ``plane(a/w)(i, j) * (1 / plane(1/w)(i, j))``. ``once``: what computes a value once
-    (`difflight.fp32.fence`, or `difflight.fp32.hold` where nothing is batched).
+    ``plane(a/w)(i, j) * (1 / plane(1/w)(i, j))``.
     """
     vals = _prim_corner_values(ps, corner_attr, ntri)  # (Q, 3, C)
-    a_w = once(mul(jnp.swapaxes(vals, -1, -2), ps.oow[:, None, :]))  # (Q, C, 3)
-    coef = once(jnp.stack(plane_from_geometry(ps.geom[:, None, :], a_w), axis=-1))  # (Q, C, 3), once per primitive
+    a_w = fence(mul(jnp.swapaxes(vals, -1, -2), ps.oow[:, None, :]), ndim=2)  # (Q, C, 3)
+    coef = fence(jnp.stack(plane_from_geometry(ps.geom[:, None, :], a_w), axis=-1), ndim=2)  # (Q, C, 3), once per primitive
     coef = coef[ps.prim]  # (N, C, 3), one gather
     out = mul(plane_eval(tuple(coef[..., k] for k in range(3)), ps.i[..., None], ps.j[..., None]), ps.inv_w[..., None])
-    return once(jnp.where(ps.valid[..., None], out, 0.0))  # once, not once per consumer
+    return fence(jnp.where(ps.valid[..., None], out, 0.0))  # once, not once per consumer
 
 
 def to_pixels(values, ps: PixelSetup, shape, fill=0.0):
@@ -223,12 +222,12 @@ def surface(interp: str, vertices, normals, face_normals, faces, mv, nmat, frags
     if interp == "gouraud":
         return Surface(frags.mask, None, None, None, n, v4[:, :3], normalize(-v4[:, :3]), faces, ps)
     if interp == "phong":
-        varyings = hold(jnp.concatenate([n, v4[:, :3]], axis=1))  # vNormal, vVertex.xyz (w is not used)
-        vals = interpolate_corners(ps, lambda t: varyings[faces[t]], faces.shape[0], once=hold)
+        varyings = fence(jnp.concatenate([n, v4[:, :3]], axis=1))  # vNormal, vVertex.xyz (w is not used)
+        vals = interpolate_corners(ps, lambda t: varyings[faces[t]], faces.shape[0])
     else:  # flat: every corner carries its face's normal (the reference draws unwelded vertices)
         _, fn = eye_space(vertices[:1].repeat(len(face_normals), 0), face_normals, mv, nmat)
         vals = interpolate_corners(ps, lambda t: jnp.concatenate(
-            [jnp.repeat(fn[t][..., None, :], 3, axis=-2), v4[faces[t]][..., :3]], axis=-1), faces.shape[0], once=hold)
+            [jnp.repeat(fn[t][..., None, :], 3, axis=-2), v4[faces[t]][..., :3]], axis=-1), faces.shape[0])
     position = vals[..., 3:6]
     normal, view = _normalize_pair(vals[..., :3], -position)
     normal = jnp.where(ps.valid[..., None], normal, 0.0)
@@ -238,8 +237,8 @@ def surface(interp: str, vertices, normals, face_normals, faces, mv, nmat, frags
 
 def _normalize_pair(a, b):
     """``normalize(a), normalize(b)`` (`difflight.fp32.normalize`, bit for bit) for (N, 3)
-    vectors, with both 1 / length computed once per fragment (held), not once per component."""
-    r = hold(jnp.stack([inv_length(a), inv_length(b)], axis=-1))
+    vectors, with both 1 / length computed once per fragment (fenced), not once per component."""
+    r = fence(jnp.stack([inv_length(a), inv_length(b)], axis=-1))
     return scale_unit(a, r[:, 0:1]), scale_unit(b, r[:, 1:2])
 
 

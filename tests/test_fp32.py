@@ -82,22 +82,3 @@ def test_stage_jit_keeps_its_options_and_nests():
     np.testing.assert_array_equal(np.asarray(jax.jit(lambda w: f(w, scale=1.5) + 1.0)(v)), want + 1.0)
     g = jax.grad(lambda w: jnp.sum(f(w, scale=1.5)))(v)
     np.testing.assert_array_equal(np.asarray(g), np.full((4, 3), 1.5, np.float32))
-
-
-def test_hold_changes_no_value_and_is_computed_once():
-    """`hold` is the identity, bit for bit (signed zeros, infinities, NaN first or not), under
-    jit, vmap and grad; and compiled, it is a conditional: XLA neither fuses nor duplicates it."""
-    vals = np.array([0.0, -0.0, 1.5, -3e38, 1e-45, np.inf, -np.inf, np.nan], np.float32)
-    for x in (vals, vals[::-1].copy(), vals.reshape(2, 4)):  # NaN last, NaN first, 2-d
-        for f in (fp32.hold, jax.jit(fp32.hold)):
-            y = np.asarray(f(jnp.asarray(x)))
-            assert y.dtype == x.dtype and y.shape == x.shape
-            np.testing.assert_array_equal(np.signbit(y), np.signbit(x))
-            np.testing.assert_array_equal(y, x)
-    batch = jnp.asarray(np.stack([vals, vals[::-1]]))
-    np.testing.assert_array_equal(np.asarray(jax.vmap(fp32.hold)(batch)), np.asarray(batch))
-    g = jax.grad(lambda a: jnp.sum(fp32.hold(a * a)))(jnp.arange(3.0, dtype=jnp.float32))
-    np.testing.assert_array_equal(np.asarray(g), [0.0, 2.0, 4.0])
-    assert fp32.hold(jnp.zeros((0, 3))).shape == (0, 3)
-    hlo = jax.jit(lambda a: fp32.hold(jnp.sin(a)) * 2.0).lower(jnp.ones(8)).compile().as_text()
-    assert "conditional(" in hlo
