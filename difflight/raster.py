@@ -681,9 +681,10 @@ def _jobs(count: np.ndarray):
     band = np.flatnonzero(count).astype(np.int32)
     c = np.take(count, band)  # np.take: faster than indexing
     long = c > SINGLE
+    cut = bool(long.any())
     cls = np.take(_CLASS, np.minimum(c, SINGLE))
     k0 = np.zeros(len(band), np.float32)
-    if long.any():  # cut: full jobs of SINGLE samples, then the rest
+    if cut:  # cut: full jobs of SINGLE samples, then the rest
         lb, lc = band[long], c[long]
         pieces = -(-lc // SINGLE)
         rb = np.repeat(lb, pieces)
@@ -693,7 +694,7 @@ def _jobs(count: np.ndarray):
         k0 = np.concatenate([k0[~long], (piece * SINGLE).astype(np.float32)])
         cls = np.concatenate([cls[~long], _CLASS[np.minimum(rest, SINGLE)]])
     srt = np.argsort(cls, kind="stable")
-    band, k0 = np.take(band, srt), (np.take(k0, srt) if long.any() else k0)
+    band, k0 = np.take(band, srt), (np.take(k0, srt) if cut else k0)  # uncut: all zeros
     ends = np.cumsum(np.bincount(cls, minlength=len(AREAS)))
     return [(int(AREAS[g]), band[ends[g] - n: ends[g]], k0[ends[g] - n: ends[g]])
             for g, n in enumerate(np.diff(ends, prepend=0)) if n]
@@ -757,11 +758,15 @@ def rasterize(clip, faces, width: int, height: int) -> Fragments:
         clip, faces = jnp.asarray(clip, jnp.float32), jnp.asarray(faces, jnp.int32)
         ntri = faces.shape[0]
         codes = _tri_codes(clip, faces)
+
+        def set_up(direct, cl_ids, cl_mask):  # -> recipe, prims, order
+            recipe, corners, order = _prepare(clip, faces, direct, cl_ids, cl_mask, width=width, height=height)
+            return recipe, _setup(corners, width=width, height=height), order
+
         none, key = np.zeros(0, np.int32), (ntri, width, height)
         speculate = ntri <= SPECULATE and not _CLIPPED.get(key, False)
         if speculate:  # set up as if nothing needed clipping while the codes come back
-            recipe, corners, order = _prepare(clip, faces, None, none, none, width=width, height=height)
-            prims = _setup(corners, width=width, height=height)
+            recipe, prims, order = set_up(None, none, none)
         tri_mask = np.asarray(codes).astype(np.int32)
         culled = tri_mask < 0  # all three vertices outside one plane
         needs = tri_mask > 0
@@ -775,8 +780,7 @@ def rasterize(clip, faces, width: int, height: int) -> Fragments:
         if clipped or not speculate:
             padded = _pad(cl_ids, _pow2(len(cl_ids)) if len(cl_ids) else 0)
             cl_mask = np.where(padded >= 0, tri_mask[np.maximum(padded, 0)], 0).astype(np.int32)
-            recipe, corners, order = _prepare(clip, faces, ~culled & ~needs, padded, cl_mask, width=width, height=height)
-            prims = _setup(corners, width=width, height=height)
+            recipe, prims, order = set_up(~culled & ~needs, padded, cl_mask)
         buf = _empty(width * height)  # cleared while the host lists the bands
         band_prim, band_first = _band_list(np.asarray(prims.nbands))
         packed, row0 = _bands(prims.snapped, prims.bbox, band_prim, band_first)
