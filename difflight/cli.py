@@ -19,18 +19,48 @@ from .errors import InputError
 
 DEFAULT_VIEW_PORT = 8000
 CACHE_DIR = os.path.join(os.path.expanduser("~"), ".cache", "difflight", "jax")
+# The cache keeps at most this many bytes: the least recently used programs are deleted
+# beyond it (JAX's LRU eviction, which locks the directory with `filelock`). One scene's
+# programs take about 1-3 MB; a turning mesh or many sizes add more.
+CACHE_MAX_BYTES = 1 << 30
 
 
 def _setup_jax() -> None:
-    """Keep JAX's persistent compilation cache so a second run of the same shapes starts fast."""
+    """Keep JAX's persistent compilation cache so a second run of the same shapes starts fast,
+    within `CACHE_MAX_BYTES` (without `filelock`, JAX cannot evict: the cache is then unbounded)."""
     import jax
 
     try:
+        import filelock  # noqa: F401  (JAX's eviction needs it, and fails on first use without it)
+    except ImportError:
+        bounded = False
+    else:
+        bounded = CACHE_MAX_BYTES >= 0
+    try:
         os.makedirs(CACHE_DIR, exist_ok=True)
+        if bounded:
+            _adopt_cache(CACHE_DIR)
+            jax.config.update("jax_compilation_cache_max_size", CACHE_MAX_BYTES)
         jax.config.update("jax_compilation_cache_dir", CACHE_DIR)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
     except OSError:
         pass
+
+
+def _adopt_cache(path: str) -> None:
+    """Give each cache entry written without a size limit (by an older difflight, or without
+    `filelock`) the access-time file that JAX's eviction reads, from its modification time:
+    without one, every later write to the cache fails with a warning. One directory listing."""
+    names = set(os.listdir(path))
+    for name in names:
+        if name.endswith("-cache") and name[: -len("-cache")] + "-atime" not in names:  # JAX's file names
+            entry = os.path.join(path, name)
+            try:
+                stamp = os.stat(entry).st_mtime_ns.to_bytes(8, "little")
+                with open(entry[: -len("-cache")] + "-atime", "wb") as fh:
+                    fh.write(stamp)
+            except OSError:  # evicted meanwhile by another process, or not ours to write
+                pass
 
 
 def _floats(text: str, n: int, name: str) -> tuple:

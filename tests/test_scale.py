@@ -34,6 +34,31 @@ def test_cli_keeps_the_persistent_compilation_cache(tmp_path):
     assert second > first, (first, second)
 
 
+CAP_PROBE = r"""
+import sys
+import difflight.cli as cli
+cli.CACHE_MAX_BYTES = int(sys.argv[2])
+print("RC", cli.main(["render", "ex11_02", "--size", sys.argv[3], "-o", sys.argv[1]]))
+"""
+
+
+def test_cli_cache_stays_within_its_size_limit(tmp_path):
+    """The persistent cache is bounded (least recently used programs go), also when it was
+    first written without a limit, as older versions did."""
+    env = {**os.environ, "HOME": str(tmp_path), "JAX_PLATFORMS": "cpu"}
+    cache = tmp_path / ".cache" / "difflight" / "jax"
+    sizes = {}
+    for k, (cap, size) in enumerate([(-1, "40x30"), (100_000, "48x36")]):  # -1: no limit
+        r = subprocess.run([sys.executable, "-c", CAP_PROBE, str(tmp_path / f"o{k}.png"), str(cap), size], env=env,
+                           capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0 and "RC 0" in r.stdout, r.stderr
+        assert "Error writing persistent compilation cache" not in r.stderr, r.stderr
+        sizes[k] = sum(f.stat().st_size for f in cache.glob("*-cache"))
+    assert sizes[0] > 100_000, sizes  # unbounded, one scene's programs exceed the limit tested
+    assert 0 < sizes[1] <= 100_000, sizes
+    assert all((cache / (f.name[: -len("-cache")] + "-atime")).exists() for f in cache.glob("*-cache"))
+
+
 def test_too_large_for_memory_is_refused_up_front(monkeypatch, tmp_path, capsys):
     monkeypatch.setattr(raster, "available_bytes", lambda: 1 << 30)  # 1 GiB
     scene = dl.preset("ex11_02").with_overrides(size=(2048, 2048))
