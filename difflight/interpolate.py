@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .fp32 import fence, inv_length, mat_vec, mul, normalize, scale_unit
+from .fp32 import fence, inv_length, jit, mat_vec, mul, normalize, scale_unit
 from .raster import ClipRecipe, Fragments, _shape_count, apply_recipe, plane_eval, plane_from_geometry, plane_geometry
 
 INTERPS = ("gouraud", "phong", "flat")
@@ -67,34 +67,48 @@ class FragmentList(NamedTuple):
     """The covered pixels and what they show, found on the host (numpy, int32).
 
     pix (N,) GL-order linear pixel indices, padded with H W; vis (Q,) the visible primitives,
-    sorted, padded with 0; prim (N,) each fragment's primitive as an index into ``vis``;
-    verts (M,) the mesh vertices those primitives use (their triangles', and every clipped
-    triangle's), padded with 0; vrank (V,) each mesh vertex's index into ``verts`` (0 where it
-    is not among them), which maps the mesh's triangles onto ``verts`` on the device. The
-    vertex stage runs on ``verts`` only.
+    sorted, padded with 0; rank (P,) each primitive's index into ``vis`` (0 where it is not
+    visible), which maps each fragment's primitive onto ``vis`` on the device; verts (M,) the
+    mesh vertices those primitives use (their triangles', and every clipped triangle's),
+    padded with 0; vrank (V,) each mesh vertex's index into ``verts`` (0 where it is not among
+    them), which maps the mesh's triangles onto ``verts`` on the device. The vertex stage runs
+    on ``verts`` only.
     """
 
     pix: np.ndarray
     vis: np.ndarray
-    prim: np.ndarray
+    rank: np.ndarray
     verts: np.ndarray
     vrank: np.ndarray
 
 
+def _ranks(seen: np.ndarray):
+    """The indices where ``seen`` (bool) holds, and each index's rank among them."""
+    return np.flatnonzero(seen), np.maximum(np.cumsum(seen, dtype=np.int32) - 1, 0)
+
+
 def _mark(n: int, ids: np.ndarray):
     """The sorted distinct ``ids`` (< n) and each id's rank among them, in linear time (no sort)."""
-    seen = np.bincount(ids, minlength=n) > 0
-    return np.flatnonzero(seen), np.maximum(np.cumsum(seen, dtype=np.int32) - 1, 0)
+    return _ranks(np.bincount(ids, minlength=n) > 0)
+
+
+@jit(static_argnums=2)
+def _visible(prim, mask, n: int):
+    """(n,) bool: the primitives that some covered pixel shows. Found on the device while the
+    host lists the covered pixels (sphere 10k at 512x512: 0.37 ms, where the host's count and
+    two gathers took 0.55 ms after the listing), and each fragment's index into them is
+    gathered on the device too (`pixel_setup`)."""
+    return jnp.zeros(n, bool).at[jnp.where(mask, prim, n).reshape(-1)].set(True, mode="drop")
 
 
 def fragment_list(frags: Fragments, faces: np.ndarray, nverts: int | None = None) -> FragmentList:
     """The `FragmentList` of rasterized fragments of the triangles ``faces`` (T, 3) of a mesh
     of ``nverts`` vertices (default: as many as ``faces`` uses)."""
     faces = np.asarray(faces)
+    seen = _visible(frags.prim, frags.mask, frags.prims.valid.shape[0])  # dispatched first
     mask = np.asarray(frags.mask).reshape(-1)
     pix = np.flatnonzero(mask).astype(np.int32)
-    prim = np.take(np.asarray(frags.prim).reshape(-1), pix)
-    vis, rank = _mark(frags.prims.valid.shape[0], prim)
+    vis, rank = _ranks(np.asarray(seen))
     ntri = len(faces)
     tris = np.concatenate([vis[vis < ntri], np.asarray(frags.clip_tri)]).astype(np.int64)
     if nverts is None:
@@ -102,19 +116,19 @@ def fragment_list(frags: Fragments, faces: np.ndarray, nverts: int | None = None
     verts, vrank = _mark(nverts, np.take(faces, tris, axis=0).reshape(-1))
     n, q, m = len(pix), len(vis), len(verts)
     out = FragmentList(np.full(_shape_count(n, 64), mask.size, np.int32), np.zeros(_shape_count(q, 16), np.int32),
-                       np.zeros(_shape_count(n, 64), np.int32), np.zeros(_shape_count(m, 16), np.int32), vrank)
+                       rank, np.zeros(_shape_count(m, 16), np.int32), vrank)
     out.pix[:n], out.vis[:q], out.verts[:m] = pix, vis, verts
-    np.take(rank, prim, out=out.prim[:n])  # np.take: faster than indexing
     return out
 
 
 def pixel_setup(frags: Fragments, fl: FragmentList) -> PixelSetup:
     """`PixelSetup` for the fragment list ``fl`` (`fragment_list`, as device arrays)."""
     pr = frags.prims
-    pix, vis, prim = fl.pix, fl.vis, fl.prim
+    pix, vis = fl.pix, fl.vis
     h, w = frags.mask.shape
     valid = pix < h * w
     safe = jnp.where(valid, pix, 0)
+    prim = fl.rank[frags.prim.reshape(-1)[safe]]  # each fragment's primitive, as an index into vis
     j, i = (safe // w).astype(jnp.int32), (safe % w).astype(jnp.int32)
     xs, ys, oow, perm = (a[vis] for a in (pr.xs, pr.ys, pr.oow, pr.perm))
     geom = fence(plane_geometry(xs, ys))  # once per primitive (`difflight.fp32.fence`)
@@ -202,7 +216,7 @@ def _only(t, *fields):
 
 def surface_fragments(frags: Fragments) -> Fragments:
     """``frags`` with only what `surface` reads, to hand to its compiled call."""
-    return frags._replace(tri=None, prim=None, prims=_only(frags.prims, "xs", "ys", "oow", "perm"))
+    return frags._replace(tri=None, prims=_only(frags.prims, "xs", "ys", "oow", "perm"))
 
 
 def eye_space(vertices, normals, mv, nmat):
