@@ -396,7 +396,11 @@ def _edge_table(X, Y):
 
 def _depth_key(z):
     """Window z -> the 24-bit depth buffer value: round-half-even of fp32(z * (2^24 - 1))."""
-    return jnp.round(mul(jnp.clip(z, 0.0, 1.0), jnp.full(z.shape, DEPTH_MAX, jnp.float32))).astype(jnp.int64)
+    q = jnp.round(mul(jnp.clip(z, 0.0, 1.0), jnp.full(z.shape, DEPTH_MAX, jnp.float32)))
+    # through int32 (exact: below 2^24), since float32 -> int64 has no vector instruction
+    # before AVX-512 and XLA's loop converts one value at a time (sphere 100k at 1024x1024:
+    # 1.3 ms of 67)
+    return q.astype(jnp.int32).astype(jnp.int64)
 
 
 # A band is up to BAND consecutive rows of one primitive's box, and its samples are exactly
