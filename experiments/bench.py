@@ -3,7 +3,8 @@
     python -m experiments.bench [--quick] [--json OUT]
 
 Prints one table. Every figure is a median over repeated calls after warm-up (compilation
-excluded, except where a row says "cold"); a render's ratio is the median of the per-round
+excluded, except where a row says "cold" or "first call"; a cold fit runs in a new process, so
+that it compiles everything it needs); a render's ratio is the median of the per-round
 ratios, difflight's and the driver's calls interleaved. The reference is `difflight.reference` on the EGL
 driver (Mesa llvmpipe on a CPU machine), with the same shaders, read-back included; the ratio
 is difflight's time over the driver's. Timings on a shared machine are noisy; ratios measured
@@ -18,6 +19,7 @@ import os
 import platform
 import resource
 import statistics
+import subprocess
 import sys
 import time
 
@@ -115,18 +117,29 @@ def bench_grad(rows, repeat: int):
         print(_fmt_row(rows[-1]), flush=True)
 
 
+def fit_once(size: int) -> dict:
+    """A fit of colour and shininess at ``size``: the first (cold: everything it needs is compiled
+    then) and the median of three more (warm)."""
+    scene = scene_of(mesh_of("torus", 10_000), size)
+    true = scene.with_overrides(color=(0.3, 0.6, 0.4), shininess=45.0)
+    target = reference.render_rgba(true)
+    run = lambda: fit_mod.fit(scene, target, fit=["color", "shininess"])  # noqa: E731
+    t0 = time.perf_counter()
+    r = run()
+    cold = time.perf_counter() - t0
+    warm = statistics.median(seconds(run) for _ in range(3))
+    return {"cold_s": cold, "warm_s": warm, "steps": r.steps, "success": bool(r.success)}
+
+
 def bench_fit(rows):
+    """Cold fits run in a new process each (no persistent compilation cache): in this one, the
+    renders above have compiled the rasterization of these very shapes already."""
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
     for size in (128, 256):
-        scene = scene_of(mesh_of("torus", 10_000), size)
-        true = scene.with_overrides(color=(0.3, 0.6, 0.4), shininess=45.0)
-        target = reference.render_rgba(true)
-        run = lambda: fit_mod.fit(scene, target, fit=["color", "shininess"])  # noqa: E731
-        t0 = time.perf_counter()
-        r = run()
-        cold = time.perf_counter() - t0
-        warm = statistics.median(seconds(run) for _ in range(3))
+        out = subprocess.run([sys.executable, "-m", "experiments.bench", "--fit-once", str(size)], env=env,
+                             capture_output=True, text=True, timeout=900, check=True).stdout
         rows.append({"bench": "fit color+shininess (LM)", "size": f"{size}x{size}", "triangles": 10_000,
-                     "cold_s": cold, "warm_s": warm, "steps": r.steps, "success": r.success})
+                     **json.loads(out.strip().splitlines()[-1])})
         print(_fmt_row(rows[-1]), flush=True)
 
 
@@ -181,7 +194,11 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="a small subset (a few minutes)")
     ap.add_argument("--json", help="also write the rows as JSON here")
     ap.add_argument("--repeat", type=int, default=15)
+    ap.add_argument("--fit-once", type=int, metavar="SIZE", help=argparse.SUPPRESS)  # bench_fit's new process
     args = ap.parse_args(argv)
+    if args.fit_once:
+        print(json.dumps(fit_once(args.fit_once)))
+        return 0
     print(f"# difflight benchmarks, {time.strftime('%Y-%m-%d')}, {machine()}", flush=True)
     rows: list = []
     bench_render(rows, args.quick, args.repeat)
