@@ -118,11 +118,16 @@ def _solve_one(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, m
 
 
 @functools.partial(eqx.filter_jit)
-def _solve(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask, u0):
-    """One fit, and the Jacobian of its residuals at the solution (for the standard errors),
-    in one compiled function."""
+def _solve(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask, init):
+    """One fit from the natural initial values ``init``, the sum of squares of its image
+    residuals, whether it succeeded, and the Jacobian of the residuals at the solution (for
+    the standard errors): one compiled function, where each of these as an operation of its
+    own would be one more program to compile on a process's first fit."""
+    u0 = {n: _to_u(n, v) for n, v in init.items()}
     natural, result, steps, r = _solve_one(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask, u0)
-    return natural, result, steps, r, _jacobian_at(cfg, names, fixed, base, target, mask, natural)
+    rss = jnp.sum(r[: target.size] ** 2)
+    jac = _jacobian_at(cfg, names, fixed, base, target, mask, natural)
+    return natural, result, result == optx.RESULTS.successful, steps, rss, jac
 
 
 @functools.partial(eqx.filter_jit)
@@ -296,9 +301,10 @@ def fit(scene: Scene, target, fit=("color", "shininess"), solver: str = "lm", ma
     fixed = fixed_of(scene)
     base = params_of(scene)
     cfg = (scene.material.model, scene.material.interp, scene.light.kind)
-    tj, mj = jnp.asarray(tf), jnp.asarray(m, jnp.float32)
+    # contiguous float32 from the host: a strided view or a conversion would be a program to compile
+    tj, mj = jnp.asarray(np.ascontiguousarray(tf)), jnp.asarray(m.astype(np.float32))
     rng = np.random.default_rng(seed)
-    inits = [{n: np.asarray(base[n]) for n in names}]
+    inits = [{n: np.asarray(base[n], np.float32) for n in names}]
     inits += [{n: _spread(n, base[n], rng) for n in names} for _ in range(starts - 1)]
     best = None
     it = inits
@@ -307,18 +313,18 @@ def fit(scene: Scene, target, fit=("color", "shininess"), solver: str = "lm", ma
 
         it = tqdm(inits, desc="fit starts", unit="start", leave=False)
     for init in it:
-        u0 = {n: _to_u(n, jnp.asarray(v, jnp.float32)) for n, v in init.items()}
-        natural, result, steps, r, jac = _solve(cfg, names, solver, max_steps, rtol, atol, fixed, base, tj, mj, u0)
-        rss = float(jnp.sum(r[: tf.size] ** 2))
+        init32 = {n: np.asarray(v, np.float32) for n, v in init.items()}
+        natural, result, ok, steps, rss, jac = _solve(cfg, names, solver, max_steps, rtol, atol, fixed, base, tj, mj,
+                                                      init32)
+        rss = float(rss)
         if best is None or rss < best[0]:
-            best = (rss, init, natural, result, int(steps), jac)
-    rss, init, natural, result, steps, jac = best
+            best = (rss, init, natural, result, bool(ok), int(steps), jac)
+    rss, init, natural, result, success, steps, jac = best
     n_obs = int(m.sum()) * 3
     jac = np.asarray(jac, np.float64)
     stderr = _standard_errors(names, natural, jac, rss, n_obs)
-    success = bool(result == optx.RESULTS.successful)
     params = {n: np.asarray(v) for n, v in natural.items()}
-    image = np.asarray(_shade(*cfg, fixed, {**base, **{n: jnp.asarray(v) for n, v in params.items()}}))
+    image = np.asarray(_shade(*cfg, fixed, {**base, **natural}))
     return FitResult(
         params=params, initial={n: np.asarray(v) for n, v in init.items()}, stderr=stderr,
         loss=rss / n_obs, steps=steps, success=success,
