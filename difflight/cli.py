@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib.util
 import os
 import sys
 import warnings
@@ -30,12 +31,8 @@ def _setup_jax() -> None:
     within `CACHE_MAX_BYTES` (without `filelock`, JAX cannot evict: the cache is then unbounded)."""
     import jax
 
-    try:
-        import filelock  # noqa: F401  (JAX's eviction needs it, and fails on first use without it)
-    except ImportError:
-        bounded = False
-    else:
-        bounded = CACHE_MAX_BYTES >= 0
+    # JAX's eviction needs filelock, and fails on the cache's first use without it
+    bounded = CACHE_MAX_BYTES >= 0 and importlib.util.find_spec("filelock") is not None
     try:
         os.makedirs(CACHE_DIR, exist_ok=True)
         if bounded:
