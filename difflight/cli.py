@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import importlib.util
 import os
 import sys
+import time
 import warnings
 
 import numpy as np
@@ -20,44 +20,56 @@ from .errors import InputError
 
 DEFAULT_VIEW_PORT = 8000
 CACHE_DIR = os.path.join(os.path.expanduser("~"), ".cache", "difflight", "jax")
-# The cache keeps at most this many bytes: the least recently used programs are deleted
-# beyond it (JAX's LRU eviction, which locks the directory with `filelock`). One scene's
-# programs take about 1-3 MB; a turning mesh or many sizes add more.
+# The cache keeps at most about this many bytes: beyond it, the least recently used programs
+# are deleted, down to three quarters of it, when the command line starts, at most once every
+# `CACHE_PRUNE_EVERY_S`. (JAX's own size limit scans the whole directory on every write: a
+# quarter of a second per program at 8,000 entries.) One scene's programs take about 1-3 MB.
 CACHE_MAX_BYTES = 1 << 30
+CACHE_PRUNE_EVERY_S = 24 * 3600
 
 
 def _setup_jax() -> None:
     """Keep JAX's persistent compilation cache so a second run of the same shapes starts fast,
-    within `CACHE_MAX_BYTES` (without `filelock`, JAX cannot evict: the cache is then unbounded)."""
+    within `CACHE_MAX_BYTES` (`_prune_cache`)."""
     import jax
 
-    # JAX's eviction needs filelock, and fails on the cache's first use without it
-    bounded = CACHE_MAX_BYTES >= 0 and importlib.util.find_spec("filelock") is not None
     try:
         os.makedirs(CACHE_DIR, exist_ok=True)
-        if bounded:
-            _adopt_cache(CACHE_DIR)
-            jax.config.update("jax_compilation_cache_max_size", CACHE_MAX_BYTES)
+        _prune_cache(CACHE_DIR, CACHE_MAX_BYTES)
         jax.config.update("jax_compilation_cache_dir", CACHE_DIR)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
     except OSError:
         pass
 
 
-def _adopt_cache(path: str) -> None:
-    """Give each cache entry written without a size limit (by an older difflight, or without
-    `filelock`) the access-time file that JAX's eviction reads, from its modification time:
-    without one, every later write to the cache fails with a warning. One directory listing."""
-    names = set(os.listdir(path))
-    for name in names:
-        if name.endswith("-cache") and name[: -len("-cache")] + "-atime" not in names:  # JAX's file names
-            entry = os.path.join(path, name)
+def _prune_cache(path: str, max_bytes: int) -> None:
+    """Delete the least recently used files of the cache directory ``path`` (by access time, or
+    write time where that is later) while it holds more than ``max_bytes``, down to three
+    quarters of it; at most once every `CACHE_PRUNE_EVERY_S` (a stamp file keeps the time)."""
+    stamp = os.path.join(path, ".pruned")
+    try:
+        if time.time() - os.stat(stamp).st_mtime < CACHE_PRUNE_EVERY_S:
+            return
+    except OSError:
+        pass
+    entries = []
+    with os.scandir(path) as it:
+        for e in it:
+            if not e.name.startswith(".") and e.is_file(follow_symlinks=False):
+                st = e.stat(follow_symlinks=False)
+                entries.append((max(st.st_atime, st.st_mtime), st.st_size, e.path))
+    total = sum(size for _, size, _ in entries)
+    if total > max_bytes:
+        for _, size, file in sorted(entries):  # oldest first
+            if total <= max_bytes * 3 // 4:
+                break
             try:
-                stamp = os.stat(entry).st_mtime_ns.to_bytes(8, "little")
-                with open(entry[: -len("-cache")] + "-atime", "wb") as fh:
-                    fh.write(stamp)
-            except OSError:  # evicted meanwhile by another process, or not ours to write
+                os.remove(file)
+                total -= size
+            except OSError:  # removed meanwhile by another process
                 pass
+    with open(stamp, "w"):
+        pass
 
 
 def _floats(text: str, n: int, name: str) -> tuple:

@@ -34,29 +34,40 @@ def test_cli_keeps_the_persistent_compilation_cache(tmp_path):
     assert second > first, (first, second)
 
 
-CAP_PROBE = r"""
+PRUNE_PROBE = r"""
 import sys
 import difflight.cli as cli
-cli.CACHE_MAX_BYTES = int(sys.argv[2])
-print("RC", cli.main(["render", "ex11_02", "--size", sys.argv[3], "-o", sys.argv[1]]))
+cli.CACHE_MAX_BYTES, cli.CACHE_PRUNE_EVERY_S = 100_000, 0
+print("RC", cli.main(["render", "ex11_02", "--size", "8x8", "-o", sys.argv[1]]))
 """
 
 
-def test_cli_cache_stays_within_its_size_limit(tmp_path):
-    """The persistent cache is bounded (least recently used programs go), also when it was
-    first written without a limit, as older versions did."""
-    env = {**os.environ, "HOME": str(tmp_path), "JAX_PLATFORMS": "cpu"}
+def test_cli_cache_is_pruned_to_its_size_limit(tmp_path, monkeypatch):
+    """Beyond `CACHE_MAX_BYTES` the least recently used programs go, down to 3/4 of it, when the
+    command line starts (at most once every `CACHE_PRUNE_EVERY_S`); the newest stay."""
+    from difflight import cli
+
     cache = tmp_path / ".cache" / "difflight" / "jax"
-    sizes = {}
-    for k, (cap, size) in enumerate([(-1, "40x30"), (100_000, "48x36")]):  # -1: no limit
-        r = subprocess.run([sys.executable, "-c", CAP_PROBE, str(tmp_path / f"o{k}.png"), str(cap), size], env=env,
-                           capture_output=True, text=True, timeout=600)
-        assert r.returncode == 0 and "RC 0" in r.stdout, r.stderr
-        assert "Error writing persistent compilation cache" not in r.stderr, r.stderr
-        sizes[k] = sum(f.stat().st_size for f in cache.glob("*-cache"))
-    assert sizes[0] > 100_000, sizes  # unbounded, one scene's programs exceed the limit tested
-    assert 0 < sizes[1] <= 100_000, sizes
-    assert all((cache / (f.name[: -len("-cache")] + "-atime")).exists() for f in cache.glob("*-cache"))
+    cache.mkdir(parents=True)
+    for k in range(10):  # 10 entries of 30 kB, the oldest first
+        f = cache / f"jit_f{k}-cache"
+        f.write_bytes(bytes(30_000))
+        os.utime(f, (1_000_000 + k, 1_000_000 + k))
+    monkeypatch.setattr(cli, "CACHE_PRUNE_EVERY_S", 3600)
+    cli._prune_cache(str(cache), 100_000)
+    left = sorted(f.name for f in cache.glob("jit_*-cache"))
+    assert left == [f"jit_f{k}-cache" for k in (8, 9)], left  # 60 kB <= 75 kB, the two newest
+    # within the interval nothing is scanned or deleted, however large the cache
+    (cache / "jit_new-cache").write_bytes(bytes(50_000))  # 110 kB in all
+    cli._prune_cache(str(cache), 100_000)
+    assert len(list(cache.glob("jit_*-cache"))) == 3
+    # the command line prunes when it starts (here the interval is over), in a process of its
+    # own: in this one it would move the session's compilation cache
+    env = {**os.environ, "HOME": str(tmp_path), "JAX_PLATFORMS": "cpu"}
+    r = subprocess.run([sys.executable, "-c", PRUNE_PROBE, str(tmp_path / "o.png")], env=env, capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0 and "RC 0" in r.stdout, r.stderr
+    assert sorted(f.name for f in cache.glob("jit_[fn]*-cache")) == ["jit_new-cache"]  # 50 kB, the newest
 
 
 def test_too_large_for_memory_is_refused_up_front(monkeypatch, tmp_path, capsys):
