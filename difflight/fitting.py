@@ -313,9 +313,8 @@ def fit(scene: Scene, target, fit=("color", "shininess"), solver: str = "lm", ma
 
         it = tqdm(inits, desc="fit starts", unit="start", leave=False)
     for init in it:
-        init32 = {n: np.asarray(v, np.float32) for n, v in init.items()}
         natural, result, ok, steps, rss, jac = _solve(cfg, names, solver, max_steps, rtol, atol, fixed, base, tj, mj,
-                                                      init32)
+                                                      init)  # float32 numpy: the spread starts are too
         rss = float(rss)
         if best is None or rss < best[0]:
             best = (rss, init, natural, result, bool(ok), int(steps), jac)

@@ -64,7 +64,8 @@ class PixelSetup(NamedTuple):
 
 
 class FragmentList(NamedTuple):
-    """The covered pixels and what they show, found on the host (numpy, int32).
+    """The covered pixels and what they show (numpy, int32): listed on the host, the visible
+    primitives found on the device meanwhile (`_visible`).
 
     pix (N,) GL-order linear pixel indices, padded with H W; vis (Q,) the visible primitives,
     sorted, padded with 0; rank (P,) each primitive's index into ``vis`` (0 where it is not
