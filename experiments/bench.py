@@ -31,6 +31,7 @@ import difflight as dl
 from difflight import fitting as fit_mod
 from difflight import reference
 
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # where `experiments` imports from
 SIZES = (128, 256, 512, 1024)
 COUNTS = (1_000, 10_000, 100_000, 1_000_000)
 
@@ -136,7 +137,7 @@ def bench_fit(rows):
     renders above have compiled the rasterization of these very shapes already."""
     env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
     for size in (128, 256):
-        out = subprocess.run([sys.executable, "-m", "experiments.bench", "--fit-once", str(size)], env=env,
+        out = subprocess.run([sys.executable, "-m", "experiments.bench", "--fit-once", str(size)], env=env, cwd=ROOT,
                              capture_output=True, text=True, timeout=900, check=True).stdout
         rows.append({"bench": "fit color+shininess (LM)", "size": f"{size}x{size}", "triangles": 10_000,
                      **json.loads(out.strip().splitlines()[-1])})
