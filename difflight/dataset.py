@@ -105,23 +105,22 @@ def fit_dataset(root: str, fit: list[str] | None = None, solver: str = "lm", max
         def stack(items):
             return jax.tree_util.tree_map(lambda *xs: jax.device_put(jnp.stack([xs[i] for i in idx]), shard), *items)
 
-        natural, result, steps, r = solve_batch(cfg, tuple(names), solver, max_steps, rtol, atol, fixed,
+        natural, result, steps, rss = solve_batch(cfg, tuple(names), solver, max_steps, rtol, atol, fixed,
                                                 stack(bases), stack(tgts), stack(masks), stack(u0s))
         ok = result == optx.RESULTS.successful
         if jax.process_count() > 1:  # several hosts: gather every host's shards (untested here: one host)
             from jax.experimental import multihost_utils
 
-            natural, steps, r, ok = multihost_utils.process_allgather((natural, steps, r, ok), tiled=True)
-        natural, steps, r, ok = jax.device_get((natural, steps, r, ok))
+            natural, steps, rss, ok = multihost_utils.process_allgather((natural, steps, rss, ok), tiled=True)
+        natural, steps, rss, ok = jax.device_get((natural, steps, rss, ok))
         ok = np.asarray(ok)
         for k, (e, t) in enumerate(zip(entries, trues)):
             nobs = float(masks[k].sum()) * 3
-            rss = float(np.sum(r[k][: tgts[k].size] ** 2))
             out.append({
                 "id": e["id"], "model": cfg[0], "interp": cfg[1], "light": cfg[2],
                 "params": {nm: np.asarray(natural[nm][k]).tolist() for nm in names},
                 "true": {nm: e["params"].get(nm) for nm in names},
-                "loss": rss / nobs, "steps": int(steps[k]), "success": bool(ok[k]),
+                "loss": float(rss[k]) / nobs, "steps": int(steps[k]), "success": bool(ok[k]),
             })
     out.sort(key=lambda x: x["id"])
     return {"samples": out, "devices": len(devices), "seconds": time.perf_counter() - t0, "root": os.path.basename(os.path.abspath(root))}

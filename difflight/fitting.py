@@ -27,8 +27,9 @@ import numpy as np
 import optimistix as optx
 
 from .errors import InputError
+from .fp32 import jit
 from .image import read_png
-from .pipeline import Fixed, _shade, fixed_of, params_of, shade
+from .pipeline import Fixed, fixed_of, params_of, shade
 from .scene import Scene
 
 FITTABLE = ("color", "ambient", "shininess", "k", "toon_levels", "light_direction", "light_position")
@@ -91,67 +92,119 @@ def _solver(name: str, rtol: float, atol: float):
     return optx.BFGS(rtol=rtol, atol=atol)
 
 
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _value_and_jacobian(cfg, names, fixed, base, target, mask, theta):
+    """The image residuals at the natural parameters ``theta`` (a dict), their Jacobian by
+    forward mode (a dict: (n_residuals, size) per name) and the image, in one shading and one
+    batched tangent pass. (One (n, p) matrix instead of the dict would cost more than the pass:
+    XLA fuses the concatenation into it.) A ``jax.jit`` of its own, inside the solve: optimistix
+    traces the residuals twice (for their shapes, then for the step), and JAX traces this once."""
+
+    def image_residual(theta):
+        img = shade(*cfg, fixed, {**base, **theta})
+        r = ((img - target) * mask[..., None]).reshape(-1)
+        return r, (r, img)
+
+    jac, (r, img) = jax.jacfwd(image_residual, has_aux=True)(theta)
+    return r, {n: jac[n].reshape(r.shape[0], -1) for n in names}, img
+
+
 def _residual_fn(cfg, names, fixed: Fixed, base, target, mask):
-    model, interp, light = cfg
+    """``u -> (residuals, (sum of squares, Jacobian, image))`` in the unconstrained parameters
+    ``u``, for optimistix (``has_aux``): the auxiliary output is that of the image residuals, the
+    Jacobian in the natural parameters (`_value_and_jacobian`).
+
+    The derivative is a custom JVP: the Jacobian, computed with the residuals in one
+    forward-mode pass, times the tangent. optimistix linearizes the residuals at every step and
+    then applies the linearization (and, for its gradient, its transpose) several times; with
+    the Jacobian materialized each of those is a small product, where the linearized and the
+    transposed shading would each be one more copy of the shading in the compiled solve (which
+    is what a process's first fit spends most of its time compiling).
+    """
+
+    def natural(u):
+        return {n: _from_u(n, u[n]) for n in names}
+
+    def summary(theta):
+        r, jac, img = _value_and_jacobian(cfg, names, fixed, base, target, mask, theta)
+        return r, (jnp.sum(r * r), jac, img)
+
+    @jax.custom_jvp
+    def image_residual(u):
+        return summary(natural(u))
+
+    @image_residual.defjvp
+    def _image_residual_jvp(primals, tangents):
+        (u,), (du,) = primals, tangents
+        theta, dtheta = jax.jvp(natural, (u,), (du,))
+        r, aux = summary(theta)
+        # products and sums, not a matrix product: its transpose (for optimistix's gradient) would
+        # be a matrix product along the residuals, which XLA's CPU backend computes slowly
+        dr = sum(jnp.sum(aux[1][n] * dtheta[n].reshape(1, -1), axis=1) for n in names)
+        return (r, aux), (dr, jax.tree.map(jnp.zeros_like, aux))
 
     def residual(u, _=None):
-        p = {**base, **{n: _from_u(n, u[n]) for n in names}}
-        img = shade(model, interp, light, fixed, p)
-        r = ((img - target) * mask[..., None]).reshape(-1)
+        r, aux = image_residual(u)
         pins = [(jnp.sum(u[n] * u[n]) - 1.0)[None] for n in names if BOUNDS[n] == "direction"]
-        return jnp.concatenate([r, *pins]) if pins else r
+        return (jnp.concatenate([r, *pins]) if pins else r), aux
 
     return residual
 
 
 def _solve_one(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask, u0):
+    """One solve: the fitted natural values, optimistix's result, the steps, and the image
+    residuals' sum of squares, their Jacobian and the image at the solution (`_residual_fn`)."""
     residual = _residual_fn(cfg, names, fixed, base, target, mask)
     s = _solver(solver, rtol, atol)
     if solver == "bfgs":
-        # the mean keeps BFGS's first (identity-Hessian) step small
-        sol = optx.minimise(lambda u, a: 0.5 * jnp.mean(residual(u) ** 2), s, u0, max_steps=max_steps, throw=False)
+        def loss(u, a):  # the mean keeps BFGS's first (identity-Hessian) step small
+            r, aux = residual(u)
+            return 0.5 * jnp.mean(r ** 2), aux
+
+        sol = optx.minimise(loss, s, u0, has_aux=True, max_steps=max_steps, throw=False)
     else:
-        sol = optx.least_squares(residual, s, u0, max_steps=max_steps, throw=False)
+        sol = optx.least_squares(residual, s, u0, has_aux=True, max_steps=max_steps, throw=False)
     natural = {n: _from_u(n, sol.value[n]) for n in names}
-    r = residual(sol.value)
-    return natural, sol.result, sol.stats["num_steps"], r
+    # optimistix's ``sol.aux`` is that of the accepted point before the last; its solvers keep
+    # the last one's in their state (checked by tests/test_fit.py). Without that state, evaluate
+    # it again (one more copy of the shading to compile).
+    aux = getattr(sol.state, "aux", None)
+    if aux is None:
+        aux = residual(sol.value)[1]
+    return natural, sol.result, sol.stats["num_steps"], aux
 
 
-@functools.partial(eqx.filter_jit)
+@jit(static_argnums=(0, 1, 2, 3, 4, 5))
 def _solve(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask, init):
-    """One fit from the natural initial values ``init``, the sum of squares of its image
-    residuals, whether it succeeded, and the Jacobian of the residuals at the solution (for
-    the standard errors): one compiled function, where each of these as an operation of its
-    own would be one more program to compile on a process's first fit."""
+    """One fit from the natural initial values ``init``: the fitted values, optimistix's result,
+    whether it succeeded, the steps, and at the solution the sum of squares of the image
+    residuals, their Jacobian (for the standard errors) and the image. One compiled function
+    (`difflight.fp32.jit`: without YNNPACK, whose reductions cost this solve 2x), where each of
+    these as an operation of its own would be one more program to compile on a process's
+    first fit."""
     u0 = {n: _to_u(n, v) for n, v in init.items()}
-    natural, result, steps, r = _solve_one(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask, u0)
-    rss = jnp.sum(r[: target.size] ** 2)
-    jac = _jacobian_at(cfg, names, fixed, base, target, mask, natural)
-    return natural, result, result == optx.RESULTS.successful, steps, rss, jac
+    natural, result, steps, (rss, jac, image) = _solve_one(cfg, names, solver, max_steps, rtol, atol, fixed, base,
+                                                           target, mask, u0)
+    return natural, result, result == optx.RESULTS.successful, steps, rss, jac, image
 
 
 @functools.partial(eqx.filter_jit)
 def solve_batch(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask, u0):
     """`_solve_one` vmapped over (base, target, mask, u0): one compiled solve for many targets
-    that share the geometry (``fixed``). Sharded inputs give a sharded (data-parallel) solve."""
-    one = functools.partial(_solve_one, cfg, names, solver, max_steps, rtol, atol, fixed)
+    that share the geometry (``fixed``), with each fit's sum of squares of its image residuals.
+    Sharded inputs give a sharded (data-parallel) solve."""
+    def one(base, target, mask, u0):
+        natural, result, steps, (rss, _, _) = _solve_one(cfg, names, solver, max_steps, rtol, atol, fixed, base, target,
+                                                      mask, u0)
+        return natural, result, steps, rss
+
     return jax.vmap(one)(base, target, mask, u0)
 
 
-def _jacobian_at(cfg, names, fixed, base, target, mask, natural):
-    """(n_residuals, n_parameters) Jacobian of the image residuals in the natural parameters."""
-    model, interp, light = cfg
-
-    def residual(theta):
-        img = shade(model, interp, light, fixed, {**base, **theta})
-        return ((img - target) * mask[..., None]).reshape(-1)
-
-    jac = jax.jacfwd(residual)(natural)
-    return jnp.concatenate([jac[n].reshape(jac[n].shape[0], -1) for n in names], axis=1)
-
-
-def _standard_errors(names, natural, jac, rss, n_obs) -> dict:
-    """Gauss-Newton standard errors ``sqrt(diag(s^2 (J^T J)^-1))`` in natural units.
+def _standard_errors(names, natural, jtj, rss, n_obs) -> dict:
+    """Gauss-Newton standard errors ``sqrt(diag(s^2 (J^T J)^-1))`` in natural units, from
+    ``jtj`` = J^T J (float64) of the image residuals in the natural parameters (in the order of
+    ``names``) and their sum of squares ``rss``.
 
     A light direction moves on the unit sphere (the shader normalizes it), so its columns are
     reduced to the sphere's tangent plane first; the covariance is mapped back to the vector.
@@ -173,9 +226,8 @@ def _standard_errors(names, natural, jac, rss, n_obs) -> dict:
     for b in blocks:
         T[r:r + b.shape[0], c:c + b.shape[1]] = b
         r, c = r + b.shape[0], c + b.shape[1]
-    jr = jac @ T
     s2 = rss / max(n_obs - cols, 1)
-    cov = T @ (s2 * np.linalg.pinv(jr.T @ jr)) @ T.T
+    cov = T @ (s2 * np.linalg.pinv(T.T @ jtj @ T)) @ T.T
     se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     out, k = {}, 0
     for n, size in zip(names, sizes):
@@ -313,17 +365,17 @@ def fit(scene: Scene, target, fit=("color", "shininess"), solver: str = "lm", ma
 
         it = tqdm(inits, desc="fit starts", unit="start", leave=False)
     for init in it:
-        natural, result, ok, steps, rss, jac = _solve(cfg, names, solver, max_steps, rtol, atol, fixed, base, tj, mj,
-                                                      init)  # float32 numpy: the spread starts are too
+        natural, result, ok, steps, rss, jac, image = _solve(cfg, names, solver, max_steps, rtol, atol, fixed, base, tj,
+                                                             mj, init)  # float32 numpy: the spread starts are too
         rss = float(rss)
         if best is None or rss < best[0]:
-            best = (rss, init, natural, result, bool(ok), int(steps), jac)
-    rss, init, natural, result, success, steps, jac = best
+            best = (rss, init, natural, result, bool(ok), int(steps), jac, image)
+    rss, init, natural, result, success, steps, jac, image = best
     n_obs = int(m.sum()) * 3
-    jac = np.asarray(jac, np.float64)
-    stderr = _standard_errors(names, natural, jac, rss, n_obs)
+    jac = np.concatenate([np.asarray(jac[n], np.float64) for n in names], axis=1)
+    stderr = _standard_errors(names, natural, jac.T @ jac, rss, n_obs)
     params = {n: np.asarray(v) for n, v in natural.items()}
-    image = np.asarray(_shade(*cfg, fixed, {**base, **natural}))
+    image = np.asarray(image)
     return FitResult(
         params=params, initial={n: np.asarray(v) for n, v in init.items()}, stderr=stderr,
         loss=rss / n_obs, steps=steps, success=success,

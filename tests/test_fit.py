@@ -121,6 +121,30 @@ def test_multistart_keeps_the_best_and_reports_it():
     assert abs(float(res.params["shininess"]) - 60.0) / 60.0 < 0.02
 
 
+@pytest.mark.parametrize("solver,names", [(s, ("color", "shininess")) for s in F.SOLVERS]
+                         + [("lm", ("color", "light_direction"))])
+def test_result_describes_the_returned_parameters(solver, names):
+    """The image, loss and standard errors are those of the returned parameters, also when the
+    fit stops early (optimistix's own ``aux`` is that of the accepted point before the last):
+    the image is the render of those parameters, the loss its mean squared error, the standard
+    errors those of a Jacobian taken here, by ``jax.jacfwd`` of the renderer."""
+    scene = small_scene("phong", "phong", size=(32, 32))
+    true = dataclasses.replace(scene.with_overrides(shininess=60.0, color=(0.2, 0.5, 0.7)),
+                               light=dl.Light(kind="directional", direction=(-0.3, 0.5, 1.0)))
+    target = dl.render(true)
+    for steps in (3, 64):
+        res = F.fit(scene, target, fit=list(names), solver=solver, max_steps=steps)
+        f = dl.renderer(scene)
+        image = np.asarray(f(res.params))
+        np.testing.assert_array_equal(res.image, image)
+        assert res.loss == pytest.approx(float(np.mean((image - target) ** 2)), rel=1e-5)
+        jac = jax.jacfwd(lambda p: (f(p) - target).reshape(-1))({n: jnp.asarray(res.params[n]) for n in names})
+        J = np.concatenate([np.asarray(jac[n], np.float64).reshape(target.size, -1) for n in names], axis=1)
+        se = F._standard_errors(names, res.params, J.T @ J, res.loss * target.size, target.size)
+        for n in names:
+            np.testing.assert_allclose(res.stderr[n], se[n], rtol=1e-3, err_msg=f"{solver} {n} after {steps} steps")
+
+
 def test_second_fit_does_not_compile_again():
     events = []
     jax.monitoring.register_event_duration_secs_listener(
