@@ -31,7 +31,11 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
+from jax.core import ShapedArray
+from jax.extend.core import Primitive
+from jax.interpreters import ad, batching, mlir
 
 f32, f64 = jnp.float32, jnp.float64
 
@@ -60,10 +64,13 @@ def plain_arithmetic():
         _PLAIN[0] = False
 
 
-# The four primitives below round as the driver does. Their derivatives are plain float32
-# expressions (custom JVPs): the barrier is not needed there, and `fma`'s float64 must not
-# reach a linearized or transposed computation that JAX evaluates later, outside the x64
-# switch (optimistix's Jacobian operators, reverse mode).
+# The four primitives below round as the driver does. Each is a JAX primitive of its own: bound
+# as one operation (tracing a sub-function per call, as ``jax.custom_jvp`` does, cost a
+# process's first fit about a second), lowered to the operations of its float32 ``impl``,
+# broadcasting as numpy does. Their derivatives are plain float32 expressions: the barrier is
+# not needed there, and `fma`'s float64 must not reach a linearized or transposed computation
+# that JAX evaluates later, outside the x64 switch (optimistix's Jacobian operators, reverse
+# mode).
 
 
 def _keep(x):
@@ -73,26 +80,25 @@ def _keep(x):
     return jnp.where(jnp.isnan(x), jnp.float32(jnp.nan), x)
 
 
-@jax.custom_jvp
-def _mul(a, b):
-    return _keep(a * b)
+def _primitive(name: str, impl, jvp, nargs: int):
+    """An elementwise float32 primitive: ``impl`` (jnp operations on float32 arrays, numpy
+    broadcasting) gives its value, eagerly and when lowered; ``jvp(primals, tangents)`` its
+    derivative, tangents as arrays."""
+    prim = Primitive(f"difflight_{name}")
+    prim.def_impl(impl)
+    prim.def_abstract_eval(lambda *avals: ShapedArray(np.broadcast_shapes(*(a.shape for a in avals)), f32))
+    mlir.register_lowering(prim, mlir.lower_fun(impl, multiple_results=False))
+    (batching.defbroadcasting if nargs > 1 else batching.defvectorized)(prim)
+
+    def rule(primals, tangents):
+        tangents = [ad.instantiate_zeros(t) for t in tangents]
+        return jvp(prim.bind, primals, tangents)
+
+    ad.primitive_jvps[prim] = rule
+    return prim.bind
 
 
-@_mul.defjvp
-def _mul_jvp(primals, tangents):
-    (a, b), (da, db) = primals, tangents
-    return _mul(a, b), da * b + a * db
-
-
-def mul(a, b):
-    """float32 ``a * b``, rounded once, never fused into a following add."""
-    if _PLAIN[0]:
-        return jnp.multiply(a, b)
-    return _mul(jnp.asarray(a, f32), jnp.asarray(b, f32))
-
-
-@jax.custom_jvp
-def _fma(a, b, c):
+def _fma_impl(a, b, c):
     # The float64 product is exact and the float64 sum is rounded once before the rounding to
     # float32; the two roundings differ from one only when the float64 sum lands exactly on a
     # float32 midpoint (about 1 in 2^29 operations), which is left alone for speed.
@@ -100,48 +106,61 @@ def _fma(a, b, c):
         return (a.astype(f64) * b.astype(f64) + c.astype(f64)).astype(f32)
 
 
-@_fma.defjvp
-def _fma_jvp(primals, tangents):
+def _mul_jvp(bind, primals, tangents):
+    (a, b), (da, db) = primals, tangents
+    return bind(a, b), da * b + a * db
+
+
+def _fma_jvp(bind, primals, tangents):
     (a, b, c), (da, db, dc) = primals, tangents
-    return _fma(a, b, c), da * b + a * db + dc
+    return bind(a, b, c), da * b + a * db + dc
+
+
+def _div_jvp(bind, primals, tangents):
+    (a, b), (da, db) = primals, tangents
+    q = bind(a, b)
+    return q, (da - q * db) / b
+
+
+def _sqrt_jvp(bind, primals, tangents):
+    (a,), (da,) = primals, tangents
+    r = bind(a)
+    return r, da / (2.0 * jnp.where(r > 0, r, 1.0))
+
+
+_mul = _primitive("mul", lambda a, b: _keep(a * b), _mul_jvp, 2)
+_fma = _primitive("fma", _fma_impl, _fma_jvp, 3)
+_div = _primitive("div", lambda a, b: _keep(a / b), _div_jvp, 2)
+_sqrt = _primitive("sqrt", lambda a: _keep(jnp.sqrt(a)), _sqrt_jvp, 1)
+
+
+def _ranked(*xs):
+    """The operands as float32 arrays of one rank (leading axes of 1 added, as numpy aligns
+    shapes): JAX's broadcasting batching rule, which the primitives use, needs equal ranks."""
+    xs = [jnp.asarray(x, f32) for x in xs]
+    n = max(x.ndim for x in xs)
+    return [x.reshape((1,) * (n - x.ndim) + x.shape) for x in xs]
+
+
+def mul(a, b):
+    """float32 ``a * b``, rounded once, never fused into a following add."""
+    if _PLAIN[0]:
+        return jnp.multiply(a, b)
+    return _mul(*_ranked(a, b))
 
 
 def fma(a, b, c):
     """float32 ``fma(a, b, c)``, correctly rounded (``llvm.fmuladd`` on an FMA CPU)."""
     if _PLAIN[0]:
         return jnp.multiply(a, b) + c
-    return _fma(jnp.asarray(a, f32), jnp.asarray(b, f32), jnp.asarray(c, f32))
-
-
-@jax.custom_jvp
-def _div(a, b):
-    return _keep(a / b)
-
-
-@_div.defjvp
-def _div_jvp(primals, tangents):
-    (a, b), (da, db) = primals, tangents
-    q = _div(a, b)
-    return q, (da - q * db) / b
+    return _fma(*_ranked(a, b, c))
 
 
 def div(a, b):
     """float32 ``a / b``, correctly rounded."""
     if _PLAIN[0]:
         return jnp.divide(a, b)
-    return _div(jnp.asarray(a, f32), jnp.asarray(b, f32))
-
-
-@jax.custom_jvp
-def _sqrt(a):
-    return _keep(jnp.sqrt(a))
-
-
-@_sqrt.defjvp
-def _sqrt_jvp(primals, tangents):
-    (a,), (da,) = primals, tangents
-    r = _sqrt(a)
-    return r, da / (2.0 * jnp.where(r > 0, r, 1.0))
+    return _div(*_ranked(a, b))
 
 
 def sqrt(a):
