@@ -251,31 +251,44 @@ def safe_pow(x, y):
 # identity products of `fence` and the short reductions here, that library call costs 2-4x
 # XLA's own loops (a (130k, 6) fence: 0.95 ms), so difflight compiles its stages without it.
 _OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
+# XLA's newer (MLIR) fusion emitters build an MLIR context and rewrite-pattern sets for every
+# fused loop they compile: about twice the compile time of its older loop emitters. Their
+# loops are faster for the depth test and the shading (the older ones cost +3.5 ms on a 10k
+# sphere at 512x512), not for the per-triangle set-up (as fast at 10k, 5-10% faster at 1M)
+# or a program that runs once per scene; those are compiled ``quick``, with the older ones.
+_QUICK = {"xla_cpu_use_fusion_emitters": False}
 
 
 @functools.cache
-def compiler_options() -> dict | None:
-    """The XLA options difflight compiles its stages with, or None where this jaxlib lacks them."""
+def _checked(options: frozenset) -> dict | None:
     try:
-        jax.jit(lambda x: x + 1, compiler_options=_OPTIONS).lower(jnp.float32(1)).compile()
-    except Exception:  # an older or newer XLA without the option: its defaults
+        jax.jit(lambda x: x + 1, compiler_options=dict(options)).lower(jnp.float32(1)).compile()
+    except Exception:  # an older or newer XLA without an option: its defaults
         return None
-    return dict(_OPTIONS)
+    return dict(options)
 
 
-def jit(fun=None, **kwargs):
+def compiler_options(quick: bool = False) -> dict | None:
+    """The XLA options difflight compiles its stages with (``quick``: with the older loop
+    emitters, `_QUICK`), or None where this jaxlib lacks them."""
+    return _checked(frozenset({**_OPTIONS, **(_QUICK if quick else {})}.items())) or (
+        _checked(frozenset(_OPTIONS.items())) if quick else None)
+
+
+def jit(fun=None, *, quick: bool = False, **kwargs):
     """``jax.jit`` with `compiler_options`: a decorator, with or without ``jax.jit``'s keyword
-    arguments. The options are checked on the first call, so importing compiles nothing.
-    Inside another function being compiled (a user's ``jax.jit``, an optimistix solve), where
-    JAX allows no options, it is plain ``jax.jit``."""
+    arguments; ``quick``: compiled with XLA's older loop emitters (`_QUICK`). The options are
+    checked on the first call, so importing compiles nothing. Inside another function being
+    compiled (a user's ``jax.jit``, an optimistix solve), where JAX allows no options, it is
+    plain ``jax.jit``."""
     if fun is None:
-        return functools.partial(jit, **kwargs)
+        return functools.partial(jit, quick=quick, **kwargs)
     compiled = []
 
     @functools.wraps(fun)
     def call(*args, **kw):
         if not compiled:
-            compiled.extend([jax.jit(fun, compiler_options=compiler_options(), **kwargs), jax.jit(fun, **kwargs)])
+            compiled.extend([jax.jit(fun, compiler_options=compiler_options(quick), **kwargs), jax.jit(fun, **kwargs)])
         try:
             return compiled[0](*args, **kw)
         except ValueError as exc:  # raised while tracing, before anything ran

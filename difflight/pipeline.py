@@ -50,7 +50,7 @@ def rasterize_scene(scene: Scene) -> raster.Fragments:
     return raster.rasterize(clip, m["faces"], scene.width, scene.height)
 
 
-@jit(static_argnames=("interp",))
+@jit(static_argnames=("interp",), quick=True)  # once per scene
 def _surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, fl):
     return interp_mod.surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, fl)
 

@@ -282,7 +282,7 @@ def _corners(w, win, valid) -> _Corners:
     return _Corners(win, snapped, ccw, valid)
 
 
-@jit(static_argnames=("width", "height"))
+@jit(static_argnames=("width", "height"), quick=True)
 def _setup(c: _Corners, *, width, height):
     """`_Corners` -> `Prims`. The box is exact in float32: the snapped corners are integers
     below 2^24, and dividing by 256 is exact."""
@@ -410,7 +410,7 @@ BAND = 4
 _SPAN_BITS = 16  # `_bands` packs a row's first pixel and count into one int32
 
 
-@jit
+@jit(quick=True)
 def _bands(snapped, bbox, prim, first):
     """The bands ``(prim, first)`` (Nb,): rows ``first .. first + BAND - 1`` (counted from the
     box's first row) of primitive ``prim``'s box.
@@ -454,7 +454,7 @@ def _bands(snapped, bbox, prim, first):
     return packed, j[:, 0].astype(f32)
 
 
-@jit
+@jit(quick=True)
 def _unpack(packed):
     """`_bands`' packed spans -> each row's first pixel and count, (Nb, BAND) float32 each."""
     return (packed >> _SPAN_BITS).astype(jnp.float32), (packed & ((1 << _SPAN_BITS) - 1)).astype(jnp.float32)
@@ -611,7 +611,7 @@ def _pad(ids: np.ndarray, n: int) -> np.ndarray:
     return out
 
 
-@jit(static_argnames=("width", "height"))
+@jit(static_argnames=("width", "height"), quick=True)
 def _prepare(clip, faces, direct, cl_ids, cl_mask, *, width, height):
     """Clip what needs clipping, set up every primitive, and give each its draw order.
 

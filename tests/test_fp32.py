@@ -74,10 +74,14 @@ def test_stage_jit_keeps_its_options_and_nests():
     # the stages compile without XLA's YNNPACK fusions (their identity products and short
     # reductions run 2-4x slower there); this jaxlib must accept the option, or that speed is lost
     assert fp32.compiler_options() == {"xla_cpu_experimental_ynn_fusion_type": ""}
-    f = fp32.jit(lambda v, scale: fp32.fence(fp32.mul(v, scale)), static_argnames=("scale",))
+    # and the set-up stages compile with its older loop emitters (half the compile time)
+    assert fp32.compiler_options(quick=True) == {"xla_cpu_experimental_ynn_fusion_type": "",
+                                                 "xla_cpu_use_fusion_emitters": False}
     v = jnp.arange(12, dtype=jnp.float32).reshape(4, 3) - 5.0
     want = np.asarray(v) * np.float32(1.5)
-    np.testing.assert_array_equal(np.asarray(f(v, scale=1.5)), want)
+    for quick in (False, True):
+        f = fp32.jit(lambda v, scale: fp32.fence(fp32.mul(v, scale)), static_argnames=("scale",), quick=quick)
+        np.testing.assert_array_equal(np.asarray(f(v, scale=1.5)), want)
     # inside a user's jit, where JAX allows no compiler options, it is plain jax.jit
     np.testing.assert_array_equal(np.asarray(jax.jit(lambda w: f(w, scale=1.5) + 1.0)(v)), want + 1.0)
     g = jax.grad(lambda w: jnp.sum(f(w, scale=1.5)))(v)
