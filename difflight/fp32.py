@@ -14,11 +14,12 @@ LLVM 15, x86-64 with FMA) by drawing points into a float32 target and reading th
   (degree 5) approximations (gallivm ``lp_bld_arit.c``).
 
 XLA's CPU backend contracts ``a * b + c`` into an FMA wherever the CPU has one, and its
-algebraic simplifier turns ``1 / sqrt(x)`` into an approximate ``rsqrt``; so a plain float32
-``a * b`` or ``1 / sqrt(x)`` is not enough. `mul`, `div` and `sqrt` compute in float32 and pass
-their result through `_keep`, a select that changes no value but that neither LLVM's
-contraction nor XLA's rewrites look through. `fma` emulates a true FMA in float64 (under a
-local x64 switch), so it is fused whatever the CPU. Inputs and results are float32.
+algebraic simplifier turns ``1 / sqrt(x)`` into an approximate ``rsqrt`` and ``a / broadcast(b)``
+into ``a * broadcast(1 / b)``; so a plain float32 ``a * b``, ``1 / sqrt(x)`` or ``a / b`` is
+not enough. `mul`, `div` and `sqrt` are primitives of their own that compute in float32 and
+pass their result (and `div` a broadcast divisor) through `_ir_keep`, a select that changes no
+value but that neither LLVM's contraction nor XLA's rewrites look through. `fma` emulates a
+true FMA in float64, so it is fused whatever the CPU. Inputs and results are float32.
 Everything is differentiable; `normalize` of a zero vector and `safe_pow` at a base <= 0
 return 0 with finite gradients (the double-``where`` pattern).
 """
@@ -35,6 +36,8 @@ import numpy as np
 from jax import lax
 from jax.core import ShapedArray
 from jax.extend.core import Primitive
+from jax.extend.mlir import ir
+from jax.extend.mlir.dialects import stablehlo as hlo
 from jax.interpreters import ad, batching, mlir
 
 f32, f64 = jnp.float32, jnp.float64
@@ -64,30 +67,66 @@ def plain_arithmetic():
         _PLAIN[0] = False
 
 
-# The four primitives below round as the driver does. Each is a JAX primitive of its own: bound
+# The four primitives below round as the driver does. Each is a JAX primitive of its own, bound
 # as one operation (tracing a sub-function per call, as ``jax.custom_jvp`` does, cost a
-# process's first fit about a second), lowered to the operations of its float32 ``impl``,
-# broadcasting as numpy does. Their derivatives are plain float32 expressions: the barrier is
-# not needed there, and `fma`'s float64 must not reach a linearized or transposed computation
-# that JAX evaluates later, outside the x64 switch (optimistix's Jacobian operators, reverse
-# mode).
+# process's first fit about a second) and lowered straight to StableHLO: the float32
+# operation, then `_ir_keep`'s select. Operands broadcast as in numpy (`_ranked` gives them one
+# rank: JAX's broadcasting batching rule needs that, except for scalars). Their derivatives are plain float32 expressions: the barrier is not needed
+# there, and `fma`'s float64 must not reach a linearized or transposed computation that JAX
+# evaluates later, outside the x64 switch (optimistix's Jacobian operators, reverse mode).
 
 
-def _keep(x):
-    """``x``, unchanged (a NaN stays a NaN), behind a select that keeps it a value of its own:
-    LLVM does not contract a product behind it into a following add, and XLA does not rewrite
-    ``1 / sqrt`` through it. Checked bit for bit against numpy by ``tests/test_fp32.py``."""
-    return jnp.where(jnp.isnan(x), jnp.float32(jnp.nan), x)
+def _ir_keep(x, shape):
+    """``x``, unchanged (a NaN stays a NaN), behind a select that keeps it a value of its own
+    (StableHLO ``select(x != x, NaN, x)``): LLVM does not contract a product behind it into a
+    following add, and XLA does not rewrite ``1 / sqrt`` through it. Checked bit for bit
+    against numpy by ``tests/test_fp32.py``."""
+    t = ir.RankedTensorType.get(shape, ir.F32Type.get())
+    nan = hlo.constant(ir.DenseElementsAttr.get_splat(t, ir.FloatAttr.get(ir.F32Type.get(), math.nan)))
+    isnan = hlo.compare(x, x, hlo.ComparisonDirectionAttr.get("NE"), compare_type=hlo.ComparisonTypeAttr.get("FLOAT"))
+    return hlo.select(isnan, nan, x)
 
 
-def _primitive(name: str, impl, jvp, nargs: int):
-    """An elementwise float32 primitive: ``impl`` (jnp operations on float32 arrays, numpy
-    broadcasting) gives its value, eagerly and when lowered; ``jvp(primals, tangents)`` its
-    derivative, tangents as arrays."""
+def _ir_fma(a, b, c, shape):
+    """``fma`` in StableHLO: the float64 product is exact and the float64 sum is rounded once
+    before the rounding to float32; the two roundings differ from one only when the float64
+    sum lands exactly on a float32 midpoint (about 1 in 2^29 operations), which is left alone
+    for speed."""
+    t64 = ir.RankedTensorType.get(shape, ir.F64Type.get())
+    a, b, c = (hlo.convert(t64, x) for x in (a, b, c))
+    return hlo.convert(ir.RankedTensorType.get(shape, ir.F32Type.get()), hlo.add(hlo.multiply(a, b), c))
+
+
+def _lowering(body, hide_broadcasts: bool = False):
+    """A lowering rule: the operands broadcast to the result's shape, then ``body``.
+    ``hide_broadcasts``: a broadcast operand goes through `_ir_keep`'s select first, which XLA
+    does not look through: it rewrites ``a / broadcast(b)`` into ``a * broadcast(1 / b)``,
+    two roundings instead of one."""
+
+    def rule(ctx, *args):
+        shape = ctx.avals_out[0].shape
+        out = []
+        for x, aval in zip(args, ctx.avals_in):
+            if aval.shape != shape:
+                t = ir.RankedTensorType.get(shape, ir.F32Type.get())
+                dims = list(range(len(shape) - len(aval.shape), len(shape)))  # numpy's alignment
+                x = hlo.broadcast_in_dim(t, x, ir.DenseI64ArrayAttr.get(dims))
+                if hide_broadcasts:
+                    x = _ir_keep(x, shape)
+            out.append(x)
+        return [body(*out, shape)]
+
+    return rule
+
+
+def _primitive(name: str, lowered, jvp, nargs: int, hide_broadcasts: bool = False):
+    """An elementwise float32 primitive of ``nargs`` operands: ``lowered`` (StableHLO
+    operations) computes it, eagerly too (as a compiled program of its own);
+    ``jvp(bind, primals, tangents)`` is its derivative (tangents as arrays)."""
     prim = Primitive(f"difflight_{name}")
-    prim.def_impl(impl)
+    prim.def_impl(jax.jit(lambda *args: prim.bind(*args)))
     prim.def_abstract_eval(lambda *avals: ShapedArray(np.broadcast_shapes(*(a.shape for a in avals)), f32))
-    mlir.register_lowering(prim, mlir.lower_fun(impl, multiple_results=False))
+    mlir.register_lowering(prim, _lowering(lowered, hide_broadcasts))
     (batching.defbroadcasting if nargs > 1 else batching.defvectorized)(prim)
 
     def rule(primals, tangents):
@@ -96,14 +135,6 @@ def _primitive(name: str, impl, jvp, nargs: int):
 
     ad.primitive_jvps[prim] = rule
     return prim.bind
-
-
-def _fma_impl(a, b, c):
-    # The float64 product is exact and the float64 sum is rounded once before the rounding to
-    # float32; the two roundings differ from one only when the float64 sum lands exactly on a
-    # float32 midpoint (about 1 in 2^29 operations), which is left alone for speed.
-    with jax.enable_x64(True):
-        return (a.astype(f64) * b.astype(f64) + c.astype(f64)).astype(f32)
 
 
 def _mul_jvp(bind, primals, tangents):
@@ -128,10 +159,10 @@ def _sqrt_jvp(bind, primals, tangents):
     return r, da / (2.0 * jnp.where(r > 0, r, 1.0))
 
 
-_mul = _primitive("mul", lambda a, b: _keep(a * b), _mul_jvp, 2)
-_fma = _primitive("fma", _fma_impl, _fma_jvp, 3)
-_div = _primitive("div", lambda a, b: _keep(a / b), _div_jvp, 2)
-_sqrt = _primitive("sqrt", lambda a: _keep(jnp.sqrt(a)), _sqrt_jvp, 1)
+_mul = _primitive("mul", lambda a, b, s: _ir_keep(hlo.multiply(a, b), s), _mul_jvp, 2)
+_fma = _primitive("fma", _ir_fma, _fma_jvp, 3)
+_div = _primitive("div", lambda a, b, s: _ir_keep(hlo.divide(a, b), s), _div_jvp, 2, hide_broadcasts=True)
+_sqrt = _primitive("sqrt", lambda a, s: _ir_keep(hlo.sqrt(a), s), _sqrt_jvp, 1)
 
 
 def _ranked(*xs):

@@ -86,3 +86,22 @@ def test_stage_jit_keeps_its_options_and_nests():
     np.testing.assert_array_equal(np.asarray(jax.jit(lambda w: f(w, scale=1.5) + 1.0)(v)), want + 1.0)
     g = jax.grad(lambda w: jnp.sum(f(w, scale=1.5)))(v)
     np.testing.assert_array_equal(np.asarray(g), np.full((4, 3), 1.5, np.float32))
+
+
+def test_primitives_broadcast_and_batch_as_numpy():
+    """mul, div and fma take numpy-broadcast operands of any ranks, compiled and under vmap
+    (batched against unbatched, of another rank, or a scalar), with the bytes numpy gives."""
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(5, 3)).astype(np.float32)
+    b = (rng.normal(size=3) + 2.0).astype(np.float32)
+    c = np.float32(0.7)
+    for f, ref in ((fp32.mul, np.multiply), (fp32.div, np.divide)):
+        np.testing.assert_array_equal(np.asarray(jax.jit(f)(a, b)), ref(a, b))
+        np.testing.assert_array_equal(np.asarray(jax.vmap(f, in_axes=(0, None))(a, b)), ref(a, b))
+        np.testing.assert_array_equal(np.asarray(jax.vmap(f, in_axes=(None, 0))(b, a)), ref(b, a))
+        np.testing.assert_array_equal(np.asarray(jax.vmap(lambda x: f(x, c))(a)), ref(a, c))
+        np.testing.assert_array_equal(np.asarray(jax.vmap(jax.vmap(f, in_axes=(0, None)), in_axes=(None, 0))(b, a)),
+                                      ref(b[None, :, None], a[:, None, :]))
+    want = (a.astype(np.float64) * b + c).astype(np.float32)
+    np.testing.assert_array_equal(np.asarray(jax.vmap(fp32.fma, in_axes=(0, None, None))(a, b, c)), want)
+    np.testing.assert_array_equal(np.asarray(jax.vmap(fp32.sqrt)(np.abs(a))), np.sqrt(np.abs(a)))
