@@ -174,14 +174,16 @@ def _solve_one(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, m
     return natural, sol.result, sol.stats["num_steps"], aux
 
 
-@jit(static_argnums=(0, 1, 2, 3, 4, 5))
+@jit(static_argnums=(0, 1, 2, 3, 4, 5), quick=True)
 def _solve(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask, init):
     """One fit from the natural initial values ``init``: the fitted values, optimistix's result,
     whether it succeeded, the steps, and at the solution the sum of squares of the image
-    residuals, their Jacobian (for the standard errors) and the image. One compiled function
-    (`difflight.fp32.jit`: without YNNPACK, whose reductions cost this solve 2x), where each of
-    these as an operation of its own would be one more program to compile on a process's
-    first fit."""
+    residuals, their Jacobian (for the standard errors) and the image. One compiled function,
+    where each of these as an operation of its own would be one more program to compile on a
+    process's first fit; `difflight.fp32.jit`, without YNNPACK (whose reductions cost this solve
+    2x) and ``quick``: XLA's older loop emitters compile it 0.3 s faster and run its steps about
+    1.5 ms slower at 256x256 (a fit of 13 steps: 0.063 -> 0.083 s), which a process's first fit,
+    the one a ``difflight fit`` makes, gains by."""
     u0 = {n: _to_u(n, v) for n, v in init.items()}
     natural, result, steps, (rss, jac, image) = _solve_one(cfg, names, solver, max_steps, rtol, atol, fixed, base,
                                                            target, mask, u0)

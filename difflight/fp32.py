@@ -285,8 +285,9 @@ _OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
 # XLA's newer (MLIR) fusion emitters build an MLIR context and rewrite-pattern sets for every
 # fused loop they compile: about twice the compile time of its older loop emitters. Their
 # loops are faster for the depth test and the shading (the older ones cost +3.5 ms on a 10k
-# sphere at 512x512), not for the per-triangle set-up (as fast at 10k, 5-10% faster at 1M)
-# or a program that runs once per scene; those are compiled ``quick``, with the older ones.
+# sphere at 512x512), not for the per-triangle set-up (as fast at 10k, 5-10% faster at 1M),
+# and they save less than their compile time in a program that runs once per scene or per fit;
+# those are compiled ``quick``, with the older ones.
 _QUICK = {"xla_cpu_use_fusion_emitters": False}
 
 
