@@ -356,7 +356,7 @@ def fit(scene: Scene, target, fit=("color", "shininess"), solver: str = "lm", ma
     base = params_of(scene)
     cfg = (scene.material.model, scene.material.interp, scene.light.kind)
     # contiguous float32 from the host: a strided view or a conversion would be a program to compile
-    tj, mj = jnp.asarray(np.ascontiguousarray(tf)), jnp.asarray(m.astype(np.float32))
+    tj, mj = jax.device_put(np.ascontiguousarray(tf)), jax.device_put(m.astype(np.float32))
     rng = np.random.default_rng(seed)
     inits = [{n: np.asarray(base[n], np.float32) for n in names}]
     inits += [{n: _spread(n, base[n], rng) for n in names} for _ in range(starts - 1)]
