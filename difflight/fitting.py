@@ -19,7 +19,6 @@ import dataclasses
 import functools
 import time
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import lineax as lx
@@ -190,11 +189,13 @@ def _solve(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask,
     return natural, result, result == optx.RESULTS.successful, steps, rss, jac, image
 
 
-@functools.partial(eqx.filter_jit)
+@jit(static_argnums=(0, 1, 2, 3, 4, 5))
 def solve_batch(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask, u0):
     """`_solve_one` vmapped over (base, target, mask, u0): one compiled solve for many targets
     that share the geometry (``fixed``), with each fit's sum of squares of its image residuals.
-    Sharded inputs give a sharded (data-parallel) solve."""
+    Sharded inputs give a sharded (data-parallel) solve. Compiled without YNNPACK (24 fits at
+    128x128 in 6 groups: 2.1 -> 0.78 s warm), not ``quick`` (3.5 s less to compile, but 30%
+    longer to run: a large dataset runs longer than it compiles)."""
     def one(base, target, mask, u0):
         natural, result, steps, (rss, _, _) = _solve_one(cfg, names, solver, max_steps, rtol, atol, fixed, base, target,
                                                       mask, u0)
