@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import csv
 import os
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -20,6 +21,7 @@ import numpy as np
 
 from .errors import InputError
 from .fitting import _target_and_mask, used_parameters
+from .fp32 import jit
 from .pipeline import fixed_of, params_of, shade
 from .scene import Scene
 
@@ -54,26 +56,30 @@ def landscape(scene: Scene, target, params: list[str], values: np.ndarray, mask=
     Returns (loss (S,), grad (S,) or (S, 2)); the loss is the mean squared error per masked
     channel, in [0, 1] units, as `difflight.fit` minimizes.
     """
-    specs = [parse_param(scene, s) for s in params]
+    specs = tuple(parse_param(scene, s) for s in params)
     tf, m = _target_and_mask(scene, target, mask)
-    fixed = fixed_of(scene)
-    base = params_of(scene)
     cfg = (scene.material.model, scene.material.interp, scene.light.kind)
-    tj, mj = jnp.asarray(tf), jnp.asarray(m, jnp.float32)
-    n = jnp.sum(mj) * 3
+    vals = np.asarray(values, np.float32).reshape(len(values), -1) if len(specs) > 1 \
+        else np.asarray(values, np.float32).reshape(-1)
+    lv, gv = _sweep(cfg, specs, chunk, fixed_of(scene), params_of(scene), jax.device_put(np.ascontiguousarray(tf)),
+                    jax.device_put(m.astype(np.float32)), jax.device_put(vals))
+    return np.asarray(lv), np.asarray(gv)
+
+
+@partial(jit, static_argnums=(0, 1, 2))
+def _sweep(cfg, specs, chunk, fixed, base, target, mask, vals):
+    """`landscape`'s loss and gradient at each row of ``vals``, ``chunk`` rows at a time (one
+    compiled function for all calls of the same shapes)."""
+    n = jnp.sum(mask) * 3
 
     def loss(v):
         p = base
         for (name, index), x in zip(specs, jnp.atleast_1d(v)):
             p = _set(p, name, index, x)
-        r = (shade(*cfg, fixed, p) - tj) * mj[..., None]
+        r = (shade(*cfg, fixed, p) - target) * mask[..., None]
         return jnp.sum(r * r) / n
 
-    vals = jnp.asarray(np.asarray(values, np.float32).reshape(len(values), -1) if len(specs) > 1
-                       else np.asarray(values, np.float32).reshape(-1))
-    sweep = jax.jit(lambda vs: jax.lax.map(jax.value_and_grad(loss), vs, batch_size=chunk))
-    lv, gv = sweep(vals)
-    return np.asarray(lv), np.asarray(gv)
+    return jax.lax.map(jax.value_and_grad(loss), vals, batch_size=chunk)
 
 
 def parse_range(text: str, log: bool) -> tuple[float, float]:
