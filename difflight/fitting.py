@@ -181,7 +181,7 @@ def _solve(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask,
     where each of these as an operation of its own would be one more program to compile on a
     process's first fit; `difflight.fp32.jit`, without YNNPACK (whose reductions cost this solve
     2x) and ``quick``: XLA's older loop emitters compile it 0.3 s faster and run its steps about
-    1.5 ms slower at 256x256 (a fit of 13 steps: 0.063 -> 0.083 s), which a process's first fit,
+    1.5 ms slower at 256x256 (a fit of 13 steps: 0.063 -> 0.086 s), which a process's first fit,
     the one a ``difflight fit`` makes, gains by."""
     u0 = {n: _to_u(n, v) for n, v in init.items()}
     natural, result, steps, (rss, jac, image) = _solve_one(cfg, names, solver, max_steps, rtol, atol, fixed, base,

@@ -68,12 +68,13 @@ def plain_arithmetic():
 
 
 # The four primitives below round as the driver does. Each is a JAX primitive of its own, bound
-# as one operation (tracing a sub-function per call, as ``jax.custom_jvp`` does, cost a
-# process's first fit about a second) and lowered straight to StableHLO: the float32
-# operation, then `_ir_keep`'s select. Operands broadcast as in numpy (`_ranked` gives them one
-# rank: JAX's broadcasting batching rule needs that, except for scalars). Their derivatives are plain float32 expressions: the barrier is not needed
+# as one operation and lowered straight to StableHLO: the float32 operation, then `_ir_keep`'s
+# select. (As ``jax.custom_jvp`` functions they traced a sub-function at every call, and a jnp
+# function per call site when lowered: 0.45 s of a process's first fit.) Operands broadcast as
+# in numpy (`_ranked` gives them one rank: JAX's broadcasting batching rule needs that, except
+# for scalars). Their derivatives are plain float32 expressions: the barrier is not needed
 # there, and `fma`'s float64 must not reach a linearized or transposed computation that JAX
-# evaluates later, outside the x64 switch (optimistix's Jacobian operators, reverse mode).
+# evaluates later (optimistix's Jacobian operators, reverse mode).
 
 
 def _ir_keep(x, shape):

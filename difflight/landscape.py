@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import csv
 import os
-from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -66,7 +65,7 @@ def landscape(scene: Scene, target, params: list[str], values: np.ndarray, mask=
     return np.asarray(lv), np.asarray(gv)
 
 
-@partial(jit, static_argnums=(0, 1, 2))
+@jit(static_argnums=(0, 1, 2))
 def _sweep(cfg, specs, chunk, fixed, base, target, mask, vals):
     """`landscape`'s loss and gradient at each row of ``vals``, ``chunk`` rows at a time (one
     compiled function for all calls of the same shapes)."""
