@@ -43,11 +43,12 @@ class Fixed(NamedTuple):
     background: jax.Array  # (3,) the clear colour
 
 
-def rasterize_scene(scene: Scene) -> raster.Fragments:
-    """Clip and rasterize the scene's mesh: `Fragments` in GL row order."""
+def rasterize_scene(scene: Scene, once: bool = False) -> raster.Fragments:
+    """Clip and rasterize the scene's mesh: `Fragments` in GL row order. ``once``: see
+    `raster.rasterize`."""
     m, d = scene.mesh.device, scene.device
     clip = raster.clip_positions(m["vertices"], d["mv"], d["projection"])
-    return raster.rasterize(clip, m["faces"], scene.width, scene.height)
+    return raster.rasterize(clip, m["faces"], scene.width, scene.height, once=once)
 
 
 @jit(static_argnames=("interp",), quick=True)  # once per scene
@@ -55,10 +56,10 @@ def _surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, fl
     return interp_mod.surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, fl)
 
 
-def _surface_inputs(scene: Scene, frags: raster.Fragments | None, stacklevel: int) -> tuple:
-    """Rasterize (unless ``frags`` is given) and list the fragments: `interpolate.surface`'s
-    arguments after ``interp``."""
-    frags = rasterize_scene(scene) if frags is None else frags
+def _surface_inputs(scene: Scene, frags: raster.Fragments | None, stacklevel: int, once: bool = False) -> tuple:
+    """Rasterize (unless ``frags`` is given; ``once``: see `raster.rasterize`) and list the
+    fragments: `interpolate.surface`'s arguments after ``interp``."""
+    frags = rasterize_scene(scene, once=once) if frags is None else frags
     fl = interp_mod.fragment_list(frags, scene.mesh.faces, len(scene.mesh.vertices))
     if fl.pix[0] == scene.width * scene.height:
         warnings.warn(f"{scene.source}: nothing visible: the mesh covers no pixel "
@@ -72,7 +73,7 @@ def _surface_inputs(scene: Scene, frags: raster.Fragments | None, stacklevel: in
 
 def fixed_of(scene: Scene, frags: raster.Fragments | None = None) -> Fixed:
     """Rasterize once and precompute the per-pixel geometry of the scene's interpolation model."""
-    surf = _surface(scene.material.interp, *_surface_inputs(scene, frags, stacklevel=3))
+    surf = _surface(scene.material.interp, *_surface_inputs(scene, frags, stacklevel=3, once=True))
     return Fixed(surf, scene.device["view"], scene.device["background"])
 
 

@@ -654,6 +654,13 @@ def _area_class(n: np.ndarray) -> np.ndarray:
 # A job's class by its number of samples (at most SINGLE): the index of its `_area_class`
 AREAS = np.unique(_area_class(np.arange(SINGLE + 1)))
 _CLASS = np.searchsorted(AREAS, _area_class(np.arange(SINGLE + 1))).astype(np.uint8)  # uint8: radix-sorted
+# For a rasterization made once (a fit, a `renderer`): three classes, so at most three depth-test
+# kernels to compile (each about 0.17 s on a process's first call) instead of up to eleven; the
+# padding costs a little more, once (the rasterization of a 10k sphere at 512x512: the same
+# 8 ms; a 100k sphere at 1024x1024: 32 -> 41 ms; 1M triangles: 170-181 -> 190-197 ms). The
+# fragments do not depend on the grouping (a scatter-min; tests/test_raster.py compares them).
+AREAS_ONCE = np.array([8, 32, SINGLE])
+_CLASS_ONCE = np.searchsorted(AREAS_ONCE, np.arange(SINGLE + 1)).astype(np.uint8)
 _PAD_K0 = np.float32(1 << 24)  # a padding job's first sample: beyond every band's count
 
 
@@ -676,18 +683,20 @@ def _band_list(nbands: np.ndarray):
     return _pad(prim, n), np.pad(first, (0, n - len(prim))).astype(np.int32)
 
 
-def _jobs(count: np.ndarray):
+def _jobs(count: np.ndarray, areas: np.ndarray = AREAS, classes: np.ndarray = _CLASS):
     """[(area, band ids (J,), first samples (J,) float32)]: the bands' jobs, grouped by class.
 
-    count (Nb,) the bands' numbers of samples. Grouping sorts the classes, unsigned bytes:
-    numpy radix-sorts those (twice as fast as signed ones, 8x a comparison sort).
+    count (Nb,) the bands' numbers of samples. ``areas``, ``classes``: the classes' sizes, and
+    each sample count's class (`AREAS` and `_CLASS`, or `AREAS_ONCE` and `_CLASS_ONCE`).
+    Grouping sorts the classes, unsigned bytes: numpy radix-sorts those (twice as fast as
+    signed ones, 8x a comparison sort).
     """
     count = np.asarray(count)
     band = np.flatnonzero(count).astype(np.int32)
     c = np.take(count, band)  # np.take: faster than indexing
     long = c > SINGLE
     cut = bool(long.any())
-    cls = np.take(_CLASS, np.minimum(c, SINGLE))
+    cls = np.take(classes, np.minimum(c, SINGLE))
     k0 = np.zeros(len(band), np.float32)
     if cut:  # cut: full jobs of SINGLE samples, then the rest
         lb, lc = band[long], c[long]
@@ -697,11 +706,11 @@ def _jobs(count: np.ndarray):
         rest = np.repeat(lc, pieces) - piece * SINGLE
         band = np.concatenate([band[~long], rb])
         k0 = np.concatenate([k0[~long], (piece * SINGLE).astype(np.float32)])
-        cls = np.concatenate([cls[~long], _CLASS[np.minimum(rest, SINGLE)]])
+        cls = np.concatenate([cls[~long], np.take(classes, np.minimum(rest, SINGLE))])
     srt = np.argsort(cls, kind="stable")
     band, k0 = np.take(band, srt), (np.take(k0, srt) if cut else k0)  # uncut: all zeros
-    ends = np.searchsorted(np.take(cls, srt), np.arange(1, len(AREAS) + 1))  # a group ends where the next class starts
-    return [(int(AREAS[g]), band[ends[g] - n: ends[g]], k0[ends[g] - n: ends[g]])
+    ends = np.searchsorted(np.take(cls, srt), np.arange(1, len(areas) + 1))  # a group ends where the next class starts
+    return [(int(areas[g]), band[ends[g] - n: ends[g]], k0[ends[g] - n: ends[g]])
             for g, n in enumerate(np.diff(ends, prepend=0)) if n]
 
 
@@ -751,10 +760,13 @@ SPECULATE = 200_000
 _CLIPPED: dict = {}  # (triangles, width, height) -> the last such rasterization clipped or culled a triangle
 
 
-def rasterize(clip, faces, width: int, height: int) -> Fragments:
+def rasterize(clip, faces, width: int, height: int, once: bool = False) -> Fragments:
     """Rasterize triangles given in clip space.
 
     clip: (V, 4) float32 clip-space positions. faces: (F, 3) int32. width, height: viewport.
+    once: the rasterization is made once (for a fit or a `renderer`), not again and again:
+    fewer depth-test kernels to compile, a little more padding (`AREAS_ONCE`); the same
+    fragments.
     Returns `Fragments` with rows in GL order (row 0 = bottom). Raises `InputError` up front if
     the job would not fit in the memory available (`check_memory`).
     """
@@ -796,7 +808,7 @@ def rasterize(clip, faces, width: int, height: int) -> Fragments:
         count = rows[:, 0].copy()
         for r in range(1, BAND):  # column adds: numpy's sum along a short axis costs several times more
             count += rows[:, r]
-        for area, ids, k0 in _jobs(count):
+        for area, ids, k0 in _jobs(count, *((AREAS_ONCE, _CLASS_ONCE) if once else (AREAS, _CLASS))):
             nchunks = -(-len(ids) * area // _CHUNK)  # steps of at most _CHUNK samples
             n = _shape_count(-(-len(ids) // nchunks))
             grid = _pad(ids, n * nchunks).reshape(nchunks, n)

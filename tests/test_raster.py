@@ -871,3 +871,21 @@ def test_speculative_setup_matches_full_setup(monkeypatch):
         want = draw(name)
         assert all(np.array_equal(g, w) for g, w in zip(got, want)), name
     assert fast[1][1].any() and fast[6][1].any()  # the clipped scenes draw something
+
+
+@pytest.mark.parametrize("mesh,size", [("sphere", (96, 80)), ("torus", (200, 150)), ("teapot", (64, 64))])
+def test_rasterization_made_once_gives_the_same_fragments(mesh, size):
+    """``once=True`` (three job classes, for fits and renderers) groups the depth test's jobs
+    differently from the renders' eleven classes, and gives the same fragments: the same
+    winners, coverage, primitives, depth and barycentrics."""
+    import difflight as dl
+    from difflight import pipeline, raster
+
+    scene = dl.Scene(mesh=dl.builtin(mesh), size=size, rotate_deg=(25.0, 40.0, 0.0), camera=dl.Camera(eye=(0.0, 0.0, 2.6)))
+    m, d = scene.mesh.device, scene.device
+    clip = raster.clip_positions(m["vertices"], d["mv"], d["projection"])
+    a, b = (raster.rasterize(clip, m["faces"], *size, once=once) for once in (False, True))
+    for name in ("tri", "mask", "prim", "depth", "bary"):
+        np.testing.assert_array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)), err_msg=name)
+    assert np.asarray(a.mask).mean() > 0.1
+    np.testing.assert_array_equal(np.asarray(pipeline.rasterize_scene(scene, once=True).tri), np.asarray(a.tri))
