@@ -307,6 +307,12 @@ def _target_and_mask(scene: Scene, target, mask):
     return tf, m
 
 
+def _to_device(tf, m):
+    """`_target_and_mask`'s target and mask as float32 device arrays: contiguous from the host,
+    since a strided view or a conversion (``jnp.asarray``) would be a program to compile."""
+    return jax.device_put(np.ascontiguousarray(tf)), jax.device_put(m.astype(np.float32))
+
+
 def _check_names(scene: Scene, fit_names) -> tuple[str, ...]:
     names = tuple(dict.fromkeys(fit_names))
     if not names:
@@ -356,8 +362,7 @@ def fit(scene: Scene, target, fit=("color", "shininess"), solver: str = "lm", ma
     fixed = fixed_of(scene)
     base = params_of(scene)
     cfg = (scene.material.model, scene.material.interp, scene.light.kind)
-    # contiguous float32 from the host: a strided view or a conversion would be a program to compile
-    tj, mj = jax.device_put(np.ascontiguousarray(tf)), jax.device_put(m.astype(np.float32))
+    tj, mj = _to_device(tf, m)
     rng = np.random.default_rng(seed)
     inits = [{n: np.asarray(base[n], np.float32) for n in names}]
     inits += [{n: _spread(n, base[n], rng) for n in names} for _ in range(starts - 1)]

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .errors import InputError
-from .fitting import _target_and_mask, used_parameters
+from .fitting import _target_and_mask, _to_device, used_parameters
 from .fp32 import jit
 from .pipeline import fixed_of, params_of, shade
 from .scene import Scene
@@ -60,8 +60,7 @@ def landscape(scene: Scene, target, params: list[str], values: np.ndarray, mask=
     cfg = (scene.material.model, scene.material.interp, scene.light.kind)
     vals = np.asarray(values, np.float32).reshape(len(values), -1) if len(specs) > 1 \
         else np.asarray(values, np.float32).reshape(-1)
-    lv, gv = _sweep(cfg, specs, chunk, fixed_of(scene), params_of(scene), jax.device_put(np.ascontiguousarray(tf)),
-                    jax.device_put(m.astype(np.float32)), jax.device_put(vals))
+    lv, gv = _sweep(cfg, specs, chunk, fixed_of(scene), params_of(scene), *_to_device(tf, m), jax.device_put(vals))
     return np.asarray(lv), np.asarray(gv)
 
 

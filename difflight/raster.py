@@ -661,6 +661,7 @@ _CLASS = np.searchsorted(AREAS, _area_class(np.arange(SINGLE + 1))).astype(np.ui
 # fragments do not depend on the grouping (a scatter-min; tests/test_raster.py compares them).
 AREAS_ONCE = np.array([8, 32, SINGLE])
 _CLASS_ONCE = np.searchsorted(AREAS_ONCE, np.arange(SINGLE + 1)).astype(np.uint8)
+_TABLES = {False: (AREAS, _CLASS), True: (AREAS_ONCE, _CLASS_ONCE)}  # by `rasterize`'s ``once``
 _PAD_K0 = np.float32(1 << 24)  # a padding job's first sample: beyond every band's count
 
 
@@ -683,14 +684,14 @@ def _band_list(nbands: np.ndarray):
     return _pad(prim, n), np.pad(first, (0, n - len(prim))).astype(np.int32)
 
 
-def _jobs(count: np.ndarray, areas: np.ndarray = AREAS, classes: np.ndarray = _CLASS):
+def _jobs(count: np.ndarray, once: bool = False):
     """[(area, band ids (J,), first samples (J,) float32)]: the bands' jobs, grouped by class.
 
-    count (Nb,) the bands' numbers of samples. ``areas``, ``classes``: the classes' sizes, and
-    each sample count's class (`AREAS` and `_CLASS`, or `AREAS_ONCE` and `_CLASS_ONCE`).
-    Grouping sorts the classes, unsigned bytes: numpy radix-sorts those (twice as fast as
-    signed ones, 8x a comparison sort).
+    count (Nb,) the bands' numbers of samples. ``once``: the classes of `AREAS_ONCE` instead of
+    `AREAS`. Grouping sorts the classes, unsigned bytes: numpy radix-sorts those (twice as fast
+    as signed ones, 8x a comparison sort).
     """
+    areas, classes = _TABLES[once]
     count = np.asarray(count)
     band = np.flatnonzero(count).astype(np.int32)
     c = np.take(count, band)  # np.take: faster than indexing
@@ -808,7 +809,7 @@ def rasterize(clip, faces, width: int, height: int, once: bool = False) -> Fragm
         count = rows[:, 0].copy()
         for r in range(1, BAND):  # column adds: numpy's sum along a short axis costs several times more
             count += rows[:, r]
-        for area, ids, k0 in _jobs(count, *((AREAS_ONCE, _CLASS_ONCE) if once else (AREAS, _CLASS))):
+        for area, ids, k0 in _jobs(count, once):
             nchunks = -(-len(ids) * area // _CHUNK)  # steps of at most _CHUNK samples
             n = _shape_count(-(-len(ids) // nchunks))
             grid = _pad(ids, n * nchunks).reshape(nchunks, n)
