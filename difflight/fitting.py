@@ -153,6 +153,15 @@ def _residual_fn(cfg, names, fixed: Fixed, base, target, mask):
 def _solve_one(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask, u0):
     """One solve: the fitted natural values, optimistix's result, the steps, and the image
     residuals' sum of squares, their Jacobian and the image at the solution (`_residual_fn`)."""
+    # An explicit (empty) abstract mesh: JAX keys its trace cache on that context, and inside
+    # optimistix the residuals are traced both with none set (for their shape) and with the
+    # empty one (in the linearization), which would trace the shading twice (0.07 s of a
+    # process's first fit).
+    with jax.sharding.use_abstract_mesh(jax.sharding.AbstractMesh((), ())):
+        return _solve_in_context(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask, u0)
+
+
+def _solve_in_context(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask, u0):
     residual = _residual_fn(cfg, names, fixed, base, target, mask)
     s = _solver(solver, rtol, atol)
     if solver == "bfgs":
