@@ -293,19 +293,21 @@ _QUICK = {"xla_cpu_use_fusion_emitters": False}
 
 
 @functools.cache
-def _checked(options: frozenset) -> dict | None:
+def _accepted() -> bool:
+    """Whether this jaxlib takes every option of `_OPTIONS` and `_QUICK`: one probe (a numpy
+    argument, which needs no conversion program), so a process's first call compiles one tiny
+    program for it."""
     try:
-        jax.jit(lambda x: x + 1, compiler_options=dict(options)).lower(jnp.float32(1)).compile()
+        jax.jit(lambda x: x + 1, compiler_options={**_OPTIONS, **_QUICK}).lower(np.float32(1)).compile()
     except Exception:  # an older or newer XLA without an option: its defaults
-        return None
-    return dict(options)
+        return False
+    return True
 
 
 def compiler_options(quick: bool = False) -> dict | None:
     """The XLA options difflight compiles its stages with (``quick``: with the older loop
     emitters, `_QUICK`), or None where this jaxlib lacks them."""
-    return _checked(frozenset({**_OPTIONS, **(_QUICK if quick else {})}.items())) or (
-        _checked(frozenset(_OPTIONS.items())) if quick else None)
+    return {**_OPTIONS, **(_QUICK if quick else {})} if _accepted() else None
 
 
 def jit(fun=None, *, quick: bool = False, **kwargs):
