@@ -214,6 +214,14 @@ def clip_triangles(tri_clip, mask):
     return recipe, poly[:, fan]
 
 
+def _no_clip(dtype):
+    """`clip_triangles`' outputs for no triangle: an empty recipe and no fan positions."""
+    stages = (len(PLANES), 0, _NMAX)  # slot indices in the default integer type, as `clip_triangles` gives them
+    recipe = ClipRecipe(jnp.zeros(stages, int), jnp.zeros(stages, int), jnp.zeros(stages, dtype),
+                        jnp.zeros(stages, bool), jnp.zeros((0, _FAN, 3), bool), jnp.zeros((0, _FAN), bool))
+    return recipe, jnp.zeros((0, _FAN, 3, 4), dtype)
+
+
 # --- setup: window coordinates, snapping, vertex order, sample boxes --------------------------
 
 
@@ -620,8 +628,11 @@ def _prepare(clip, faces, direct, cl_ids, cl_mask, *, width, height):
     ntri = faces.shape[0]
     if direct is None:
         direct = jnp.ones(ntri, bool)
-    recipe, cl_pos = clip_triangles(clip[faces[jnp.maximum(cl_ids, 0)]], cl_mask)
-    recipe = recipe._replace(valid=recipe.valid & (cl_ids >= 0)[:, None])
+    if cl_ids.shape[0]:
+        recipe, cl_pos = clip_triangles(clip[faces[jnp.maximum(cl_ids, 0)]], cl_mask)
+        recipe = recipe._replace(valid=recipe.valid & (cl_ids >= 0)[:, None])
+    else:  # nothing to clip (the usual case): no clipper to trace and compile
+        recipe, cl_pos = _no_clip(clip.dtype)
     corners = _setup_all(clip, faces, direct, cl_pos, recipe, width=width, height=height)
     # draw order: triangle t's fan triangle j has order 8 t + j
     tri_of = jnp.concatenate([jnp.arange(ntri), jnp.repeat(jnp.maximum(cl_ids, 0), _FAN)])
@@ -817,4 +828,4 @@ def rasterize(clip, faces, width: int, height: int, once: bool = False) -> Fragm
             starts[: len(ids)] = k0
             buf = _cover(buf, bands, prims.zplane, order, grid, starts.reshape(nchunks, n), area=area, width=width)
         tri, mask, prim = _resolve(buf, clip_slot, width=width, height=height, ntri=ntri)
-        return Fragments(tri, mask, prim, prims, recipe, jnp.asarray(np.maximum(padded, 0)))
+        return Fragments(tri, mask, prim, prims, recipe, jax.device_put(np.maximum(padded, 0)))  # jnp.asarray: a program

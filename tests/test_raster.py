@@ -873,6 +873,23 @@ def test_speculative_setup_matches_full_setup(monkeypatch):
     assert fast[1][1].any() and fast[6][1].any()  # the clipped scenes draw something
 
 
+def test_nothing_to_clip_gives_the_clippers_empty_outputs():
+    """With no triangle to clip, the set-up skips the clipper (nothing to trace or compile)
+    and stands in the shapes and types the clipper gives for no triangle, so what follows
+    (the interpolation of clipped vertices) compiles and runs the same either way."""
+    import jax
+
+    from difflight import raster
+
+    with jax.enable_x64(True):
+        want = jax.eval_shape(raster.clip_triangles, jax.ShapeDtypeStruct((0, 3, 4), np.float32),
+                              jax.ShapeDtypeStruct((0,), np.int32))
+        got = raster._no_clip(np.float32)
+    assert jax.tree.structure(got) == jax.tree.structure(want)
+    for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+        assert (g.shape, g.dtype) == (w.shape, w.dtype)
+
+
 @pytest.mark.parametrize("mesh,size", [("sphere", (96, 80)), ("torus", (200, 150)), ("teapot", (64, 64))])
 def test_rasterization_made_once_gives_the_same_fragments(mesh, size):
     """``once=True`` (three job classes, for fits and renderers) groups the depth test's jobs
