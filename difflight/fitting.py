@@ -26,9 +26,9 @@ import numpy as np
 import optimistix as optx
 
 from .errors import InputError
-from .fp32 import jit
+from .fp32 import ahead, jit
 from .image import read_png
-from .pipeline import Fixed, fixed_of, params_of, shade
+from .pipeline import Fixed, fixed_ahead, params_of, shade
 from .scene import Scene
 
 FITTABLE = ("color", "ambient", "shininess", "k", "toon_levels", "light_direction", "light_position")
@@ -368,13 +368,17 @@ def fit(scene: Scene, target, fit=("color", "shininess"), solver: str = "lm", ma
         raise InputError(f"starts: expected an integer >= 1, got {starts!r}")
     names = _check_names(scene, fit)
     tf, m = _target_and_mask(scene, target, mask)
-    fixed = fixed_of(scene)
     base = params_of(scene)
     cfg = (scene.material.model, scene.material.interp, scene.light.kind)
     tj, mj = _to_device(tf, m)
     rng = np.random.default_rng(seed)
     inits = [{n: np.asarray(base[n], np.float32) for n in names}]
     inits += [{n: _spread(n, base[n], rng) for n in names} for _ in range(starts - 1)]
+    # the solve is traced while the per-pixel geometry compiles (a process's first fit: -0.17 s)
+    fixed_info, fixed_now = fixed_ahead(scene, stacklevel=2)
+    _, solve_compiled = ahead(_solve, cfg, names, solver, max_steps, rtol, atol, fixed_info, base, tj, mj, inits[0])
+    fixed = fixed_now()
+    solve_compiled.result()
     best = None
     it = inits
     if starts > 1 and progress:

@@ -26,6 +26,7 @@ return 0 with finite gradients (the double-``where`` pattern).
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import functools
 import math
@@ -320,18 +321,43 @@ def jit(fun=None, *, quick: bool = False, **kwargs):
         return functools.partial(jit, quick=quick, **kwargs)
     compiled = []
 
-    @functools.wraps(fun)
-    def call(*args, **kw):
+    def jits():
         if not compiled:
             compiled.extend([jax.jit(fun, compiler_options=compiler_options(quick), **kwargs), jax.jit(fun, **kwargs)])
+        return compiled
+
+    @functools.wraps(fun)
+    def call(*args, **kw):
+        with_options, plain = jits()
         try:
-            return compiled[0](*args, **kw)
+            return with_options(*args, **kw)
         except ValueError as exc:  # raised while tracing, before anything ran
             if "compiler_options" not in str(exc):
                 raise
-            return compiled[1](*args, **kw)
+            return plain(*args, **kw)
 
+    call.trace = lambda *args, **kw: jits()[0].trace(*args, **kw)  # at the top level, as ``jax.jit``'s
     return call
+
+
+_WORKER: list = []  # the thread `ahead` compiles on, made on first use
+
+
+def ahead(fun, *args, **kw):
+    """Trace and lower ``fun(*args, **kw)`` (a `jit` function; arguments may be
+    ``jax.ShapeDtypeStruct``) here, and compile it on a worker thread: XLA's compile releases the
+    GIL, so the caller goes on meanwhile (tracing the next stage of a process's first fit).
+
+    Returns the output's shapes and types, and a future that is done once the program is in
+    JAX's caches: then ``fun(*args, **kw)`` with arrays of those shapes compiles nothing. Wait for
+    it before that call, which would otherwise compile the program a second time. One worker:
+    the programs compile one after another, in the order given.
+    """
+    traced = fun.trace(*args, **kw)
+    lowered = traced.lower()
+    if not _WORKER:
+        _WORKER.append(concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="difflight-compile"))
+    return traced.out_info, _WORKER[0].submit(lowered.compile)
 
 
 def fence(x, ndim: int = 1):

@@ -17,7 +17,7 @@ import numpy as np
 from . import interpolate as interp_mod
 from . import raster
 from .errors import InputError
-from .fp32 import jit
+from .fp32 import ahead, jit
 from .image import finish, finish_unorm8
 from .reflect import REFLECTION, light_vector
 from .scene import Scene
@@ -73,8 +73,23 @@ def _surface_inputs(scene: Scene, frags: raster.Fragments | None, stacklevel: in
 
 def fixed_of(scene: Scene, frags: raster.Fragments | None = None) -> Fixed:
     """Rasterize once and precompute the per-pixel geometry of the scene's interpolation model."""
-    surf = _surface(scene.material.interp, *_surface_inputs(scene, frags, stacklevel=3, once=True))
-    return Fixed(surf, scene.device["view"], scene.device["background"])
+    return fixed_ahead(scene, frags, stacklevel=3)[1]()
+
+
+def fixed_ahead(scene: Scene, frags: raster.Fragments | None = None, stacklevel: int = 2):
+    """`fixed_of` in two steps: rasterize, and start compiling the per-pixel geometry on
+    `fp32.ahead`'s worker. Returns the `Fixed`'s shapes and types (to trace, meanwhile, what
+    takes it: a fit's solve) and a function that waits for that compile and gives the `Fixed`."""
+    interp = scene.material.interp
+    inputs = _surface_inputs(scene, frags, stacklevel=stacklevel + 1, once=True)
+    info, compiled = ahead(_surface, interp, *inputs)
+    view, background = scene.device["view"], scene.device["background"]
+
+    def fixed() -> Fixed:
+        compiled.result()
+        return Fixed(_surface(interp, *inputs), view, background)
+
+    return Fixed(info, view, background), fixed
 
 
 def shade(model: str, interp: str, light: str, fixed: Fixed, params: dict):
