@@ -56,7 +56,7 @@ import numpy as np
 from jax import lax
 
 from .errors import InputError
-from .fp32 import fma, jit, mat_vec, mul
+from .fp32 import ahead, fma, jit, mat_vec, mul
 
 SUBPIXEL_BITS = 8
 ONE = 1 << SUBPIXEL_BITS  # one pixel in fixed point
@@ -772,6 +772,28 @@ SPECULATE = 200_000
 _CLIPPED: dict = {}  # (triangles, width, height) -> the last such rasterization clipped or culled a triangle
 
 
+_SEEN: set = set()  # (vertices, triangles, width, height) rasterized before in this process
+
+
+def _compile_ahead(clip, faces, width: int, height: int, speculate: bool) -> None:
+    """The first rasterization of these shapes: the stages whose shapes the input fixes (the
+    clip codes, the speculative set-up, the cleared buffer, the resolve) are traced here and
+    compiled on `fp32.ahead`'s worker, each while the next one traces (a process's first fit
+    at 256x256: -0.15 s). Only once per shapes: a traced stage costs 0.2 ms to look up again."""
+    if len(_SEEN) > 64:
+        _SEEN.clear()
+    _SEEN.add((len(clip), len(faces), width, height))
+    none, ntri = np.zeros(0, np.int32), len(faces)
+    pending = [ahead(_tri_codes, clip, faces)[1]]
+    if speculate:
+        (_, corners, _), compiled = ahead(_prepare, clip, faces, None, none, none, width=width, height=height)
+        pending += [compiled, ahead(_setup, corners, width=width, height=height)[1]]
+    buf, compiled = ahead(_empty, width * height)
+    pending += [compiled, ahead(_resolve, buf, np.zeros(ntri, np.int32), width=width, height=height, ntri=ntri)[1]]
+    for compiled in pending:
+        compiled.result()
+
+
 def rasterize(clip, faces, width: int, height: int, once: bool = False) -> Fragments:
     """Rasterize triangles given in clip space.
 
@@ -794,6 +816,8 @@ def rasterize(clip, faces, width: int, height: int, once: bool = False) -> Fragm
 
         none, key = np.zeros(0, np.int32), (ntri, width, height)
         speculate = ntri <= SPECULATE and not _CLIPPED.get(key, False)
+        if (len(clip), *key) not in _SEEN:
+            _compile_ahead(clip, faces, width, height, speculate)
         if speculate:  # set up as if nothing needed clipping while the codes come back
             recipe, prims, order = set_up(None, none, none)
         tri_mask = np.asarray(codes).astype(np.int32)

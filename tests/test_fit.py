@@ -2,6 +2,9 @@
 
 import dataclasses
 import json
+import os
+import subprocess
+import sys
 import zlib
 
 import jax
@@ -156,6 +159,42 @@ def test_second_fit_does_not_compile_again():
     assert n > 0
     F.fit(scene.with_overrides(color=(0.5, 0.5, 0.5)), target, fit=["shininess"])
     assert len(events) == n, f"{len(events) - n} new compilations"
+
+
+FIRST_FIT = r"""
+import logging, sys
+import jax
+import difflight as dl
+from difflight import fitting
+jax.config.update("jax_log_compiles", True)
+lines = []
+handler = logging.Handler()
+handler.emit = lambda record: lines.append(record.getMessage())
+for name in ("jax._src.interpreters.pxla", "jax._src.dispatch"):
+    logging.getLogger(name).addHandler(handler)
+    logging.getLogger(name).setLevel(logging.WARNING)
+scene = dl.Scene(mesh=dl.builtin("torus"), size=(64, 48))
+target = dl.to_unorm8(dl.render(scene.with_overrides(color=(0.3, 0.6, 0.4), shininess=45.0)))
+fitting.fit(scene, target, fit=["color", "shininess"])
+for line in lines:
+    if line.startswith("Compiling "):
+        print(line.split(". Argument mapping")[0])
+"""
+
+
+def test_first_fit_compiles_each_program_once():
+    """A process's first render and fit compile some programs ahead, on a worker thread, while
+    they trace others (`fp32.ahead`): each is compiled once, and the calls that follow find it,
+    none compiled again with the same shapes."""
+    r = subprocess.run([sys.executable, "-c", FIRST_FIT], capture_output=True, text=True, timeout=600,
+                       env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    assert r.returncode == 0, r.stderr
+    compiled = r.stdout.splitlines()
+    names = {line.split("(")[1].split(")")[0] for line in compiled}
+    # the programs compiled ahead, and those compiled as they are called
+    assert {"_tri_codes", "_prepare", "_setup", "_empty", "_resolve", "_surface", "_solve", "_cover"} <= names, names
+    twice = sorted({line for line in compiled if compiled.count(line) > 1 and "jit(_" in line})
+    assert not twice, twice
 
 
 # --- bad input ----------------------------------------------------------------------------------
