@@ -290,7 +290,8 @@ def test_screenshot(page, tmp_path):
 
 
 def test_view_serves_on_localhost_and_exits_0_on_ctrl_c(tmp_path):
-    env = dict(os.environ, PYTHONPATH=os.path.dirname(DOCS) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = dict(os.environ, PYTHONPATH=os.path.dirname(DOCS) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+               PYTHONFAULTHANDLER="1")  # a hang below is reported with every thread's stack (SIGABRT)
     p = subprocess.Popen([sys.executable, "-m", "difflight.cli", "view", "--no-browser", "--port", "0", "--preset", "ex11_02"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
@@ -311,7 +312,12 @@ def test_view_serves_on_localhost_and_exits_0_on_ctrl_c(tmp_path):
         with pytest.raises(urllib.error.HTTPError):
             urllib.request.urlopen(url + "target.png")  # no --target
         p.send_signal(signal.SIGINT)
-        out, err = p.communicate(timeout=20)
+        try:
+            out, err = p.communicate(timeout=20)
+        except subprocess.TimeoutExpired:  # not stopped within 20 s: fail, with where it hangs
+            p.send_signal(signal.SIGABRT)
+            out, err = p.communicate(timeout=20)
+            pytest.fail(f"difflight view did not stop within 20 s of Ctrl-C; its threads:\n{err}")
         assert p.returncode == 0, err
         assert "Traceback" not in err and out == ""
     finally:
