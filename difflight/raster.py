@@ -776,13 +776,16 @@ _SEEN: set = set()  # (vertices, triangles, width, height) rasterized before in 
 
 
 def _compile_ahead(clip, faces, width: int, height: int, speculate: bool) -> None:
-    """The first rasterization of these shapes: the stages whose shapes the input fixes (the
+    """On the first rasterization of these shapes: the stages whose shapes the input fixes (the
     clip codes, the speculative set-up, the cleared buffer, the resolve) are traced here and
     compiled on `fp32.ahead`'s worker, each while the next one traces (a process's first fit
-    at 256x256: -0.15 s). Only once per shapes: a traced stage costs 0.2 ms to look up again."""
+    at 256x256: -0.15 s). Nothing on later ones: a traced stage costs 0.2 ms to look up again."""
+    key = (len(clip), len(faces), width, height)
+    if key in _SEEN:
+        return
     if len(_SEEN) > 64:
         _SEEN.clear()
-    _SEEN.add((len(clip), len(faces), width, height))
+    _SEEN.add(key)
     none, ntri = np.zeros(0, np.int32), len(faces)
     pending = [ahead(_tri_codes, clip, faces)[1]]
     if speculate:
@@ -816,8 +819,7 @@ def rasterize(clip, faces, width: int, height: int, once: bool = False) -> Fragm
 
         none, key = np.zeros(0, np.int32), (ntri, width, height)
         speculate = ntri <= SPECULATE and not _CLIPPED.get(key, False)
-        if (len(clip), *key) not in _SEEN:
-            _compile_ahead(clip, faces, width, height, speculate)
+        _compile_ahead(clip, faces, width, height, speculate)
         if speculate:  # set up as if nothing needed clipping while the codes come back
             recipe, prims, order = set_up(None, none, none)
         tri_mask = np.asarray(codes).astype(np.int32)
