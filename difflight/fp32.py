@@ -30,6 +30,7 @@ import concurrent.futures
 import contextlib
 import functools
 import math
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -358,6 +359,53 @@ def ahead(fun, *args, **kw):
     if not _WORKER:
         _WORKER.append(concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="difflight-compile"))
     return traced.out_info, _WORKER[0].submit(lowered.compile)
+
+
+# XLA loads each compiled kernel of a live program as three memory mappings (code, constants,
+# data): a first render of new shapes adds about 500, a first fit about 2,000. Linux caps a
+# process's mappings (``vm.max_map_count``, 65,530 by default). At the cap the next program's
+# kernels fail to load, and jaxlib 0.10.2 then crashes the process: a segmentation fault in the
+# C++ unwinder while it throws "Failed to materialize symbols" (its loader leaves the failed
+# kernel's unwind tables registered). A process that compiles for many shapes (a sweep over
+# meshes or image sizes: about 100 sizes) would get there.
+MAPPINGS_SHARE = 0.5
+
+
+def _map_limit() -> int:
+    """This process's limit on memory mappings, 0 where the system does not say."""
+    try:
+        with open("/proc/sys/vm/max_map_count", "rb") as f:
+            return int(f.read())
+    except (OSError, ValueError):
+        return 0
+
+
+def _mappings() -> int:
+    """How many memory mappings this process holds (``/proc/self/maps``: a few ms at 30,000)."""
+    try:
+        with open("/proc/self/maps", "rb") as f:
+            return f.read().count(b"\n")
+    except OSError:
+        return 0
+
+
+def release_near_map_limit() -> bool:
+    """Drop JAX's compiled programs (`jax.clear_caches`) where this process holds more than
+    `MAPPINGS_SHARE` of its limit on memory mappings, so that a long process never reaches it;
+    what it needs again compiles again (or loads from the persistent compilation cache). Warns
+    and returns True when it drops them. `difflight.raster` calls it on each first rasterization
+    of new shapes, where a compile follows anyway."""
+    limit = _map_limit()
+    if not limit:
+        return False
+    held = _mappings()
+    if held <= MAPPINGS_SHARE * limit:
+        return False
+    jax.clear_caches()
+    warnings.warn(f"difflight: compiled programs held {held:,} memory mappings of the {limit:,} this process may "
+                  "have (vm.max_map_count): dropped them; each compiles again when next needed", RuntimeWarning,
+                  stacklevel=2)
+    return True
 
 
 def fence(x, ndim: int = 1):

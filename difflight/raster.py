@@ -56,7 +56,7 @@ import numpy as np
 from jax import lax
 
 from .errors import InputError
-from .fp32 import ahead, fma, jit, mat_vec, mul
+from .fp32 import ahead, fma, jit, mat_vec, mul, release_near_map_limit
 
 SUBPIXEL_BITS = 8
 ONE = 1 << SUBPIXEL_BITS  # one pixel in fixed point
@@ -783,7 +783,7 @@ def _compile_ahead(clip, faces, width: int, height: int, speculate: bool) -> Non
     key = (len(clip), len(faces), width, height)
     if key in _SEEN:
         return
-    if len(_SEEN) > 64:
+    if len(_SEEN) > 64 or release_near_map_limit():  # dropped programs: compile them ahead again
         _SEEN.clear()
     _SEEN.add(key)
     none, ntri = np.zeros(0, np.int32), len(faces)

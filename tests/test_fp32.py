@@ -105,3 +105,32 @@ def test_primitives_broadcast_and_batch_as_numpy():
     want = (a.astype(np.float64) * b + c).astype(np.float32)
     np.testing.assert_array_equal(np.asarray(jax.vmap(fp32.fma, in_axes=(0, None, None))(a, b, c)), want)
     np.testing.assert_array_equal(np.asarray(jax.vmap(fp32.sqrt)(np.abs(a))), np.sqrt(np.abs(a)))
+
+
+def test_compiled_programs_are_dropped_past_half_the_mapping_limit(monkeypatch):
+    """Below `MAPPINGS_SHARE` of the process's limit on memory mappings nothing is dropped;
+    past it JAX's compiled programs are, with a warning naming the limit, their kernels'
+    mappings go back, and a dropped function compiles again and gives the same values."""
+    traces = []
+
+    @jax.jit
+    def f(x):
+        traces.append(x.shape)
+        return jnp.cumsum(jnp.sin(x)) * 2.0 + jnp.sort(x)
+
+    xs = [np.linspace(0, 1, n, dtype=np.float32) for n in range(5, 45)]
+    before = [np.asarray(f(x)) for x in xs]
+    assert len(traces) == len(xs)
+    held = fp32._mappings()
+    monkeypatch.setattr(fp32, "_map_limit", lambda: int(held / fp32.MAPPINGS_SHARE) + 1000)
+    assert not fp32.release_near_map_limit()
+    f(xs[0])
+    assert len(traces) == len(xs)  # still compiled
+    monkeypatch.setattr(fp32, "_map_limit", lambda: int(held / fp32.MAPPINGS_SHARE) - 1)
+    with pytest.warns(RuntimeWarning, match="vm.max_map_count"):
+        assert fp32.release_near_map_limit()
+    assert fp32._mappings() < held - 3 * len(xs)  # at least a kernel's three mappings per program
+    after = [np.asarray(f(x)) for x in xs]
+    assert len(traces) == 2 * len(xs)
+    for a, b in zip(before, after):
+        np.testing.assert_array_equal(a, b)

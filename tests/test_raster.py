@@ -906,3 +906,32 @@ def test_rasterization_made_once_gives_the_same_fragments(mesh, size):
         np.testing.assert_array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)), err_msg=name)
     assert np.asarray(a.mask).mean() > 0.1
     np.testing.assert_array_equal(np.asarray(pipeline.rasterize_scene(scene, once=True).tri), np.asarray(a.tri))
+
+
+def test_first_rasterization_near_the_mapping_limit_drops_programs_and_draws_the_same(monkeypatch):
+    """A first rasterization of shapes in a process that holds more than half its limit on
+    memory mappings drops JAX's compiled programs first (`difflight.fp32.release_near_map_limit`),
+    warns, and draws the same fragments; a rasterization of shapes seen before does not look."""
+    import warnings
+
+    import difflight as dl
+    from difflight import fp32, raster
+
+    scene = dl.Scene(mesh=dl.builtin("torus"), size=(72, 56), rotate_deg=(25.0, 40.0, 0.0))
+    m, d = scene.mesh.device, scene.device
+    clip = raster.clip_positions(m["vertices"], d["mv"], d["projection"])
+    a = raster.rasterize(clip, m["faces"], 72, 56)
+    monkeypatch.setattr(fp32, "_map_limit", lambda: 2)
+    raster._SEEN.clear()  # as after 64 other shapes: these count as new
+    with pytest.warns(RuntimeWarning, match="memory mappings"):
+        b = raster.rasterize(clip, m["faces"], 72, 56)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        c = raster.rasterize(clip, m["faces"], 72, 56)  # seen: not looked at
+        monkeypatch.setattr(fp32, "_map_limit", lambda: 0)  # no limit known: never dropped
+        raster._SEEN.clear()
+        raster.rasterize(clip, m["faces"], 72, 56)
+    assert np.asarray(a.mask).mean() > 0.1
+    for f in (b, c):
+        for name in ("tri", "mask", "prim", "depth", "bary"):
+            np.testing.assert_array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(f, name)), err_msg=name)
