@@ -11,6 +11,18 @@ settings.register_profile("difflight", derandomize=True, deadline=None, print_bl
 settings.load_profile("difflight")
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _drop_compiled_programs():
+    """Drop JAX's compiled programs after each test module: a module's programs are rarely the
+    next one's shapes. Kept, the suite's few thousand programs held 65,400 memory mappings in
+    the end (three per compiled kernel), at Linux's default limit of 65,530, where jaxlib
+    crashes the process (`difflight.fp32.release_near_map_limit`); and 7 GB of memory."""
+    yield
+    import jax
+
+    jax.clear_caches()
+
+
 @pytest.fixture(scope="session")
 def gl():
     """The GL reference module, with a working driver."""
