@@ -413,18 +413,44 @@ def fence(x, ndim: int = 1):
 
     XLA duplicates cheap producers into each consumer's loop, so a small value (the light
     vector, a primitive's plane coefficients) that is broadcast or gathered to every fragment
-    would be recomputed for every fragment, several times over. Each row of ``x`` (its last
-    ``ndim`` axes, flattened) is multiplied by the identity matrix: a real matrix product, which
-    XLA does not fuse. It is exact, except that it turns -0 into +0 (which no output byte can
-    tell: zeros reach the colour only through sums, products, comparisons and the clamp) and
-    that a NaN or an infinity spreads along its row (rows are one primitive's values, which a
-    NaN spoils anyway).
+    would be recomputed for every fragment, several times over.
+
+    Up to `_HELD_MAX` values, ``x`` is passed through a loop XLA cannot see through (`_held`),
+    exact for every value. A larger ``x`` (one value per fragment) has each row (its last
+    ``ndim`` axes, flattened) multiplied by the identity matrix: a real matrix product, which
+    XLA does not fuse either. That product is exact, except that it turns -0 into +0 (which no
+    output byte can tell: zeros reach the colour only through sums, products, comparisons and
+    the clamp) and that a NaN or an infinity spreads along its row (rows are one primitive's
+    values, which a NaN spoils anyway).
     """
     if _PLAIN[0] or x.ndim == 0:
         return x
+    if x.size <= _HELD_MAX and jnp.issubdtype(x.dtype, jnp.floating):
+        return _held(x)
     k = math.prod(x.shape[x.ndim - ndim:])
     y = jnp.matmul(x.reshape(-1, k), jnp.eye(k, dtype=x.dtype), precision=lax.Precision.HIGHEST)
     return y.reshape(x.shape)
+
+
+# The matrix product costs about 70 us even for a few values (a call into Eigen), and a
+# shading program has half a dozen such fences per primitive: held by a loop instead, the 8-bit
+# render's program takes 5.8 -> 5.3 ms (sphere 10k at 512x512), 4.4 -> 3.9 ms (torus 10k at
+# 512x512). For one value per fragment the product is faster (XLA fuses around the loop less
+# well: sphere 512 +0.3 ms).
+_HELD_MAX = 100_000
+
+
+@jax.custom_jvp
+def _held(x):
+    """``x`` through a ``while`` loop whose trip count (1) and factor (1.0) XLA cannot know (an
+    optimization barrier hides the 0 they derive from), so it neither removes the loop nor
+    fuses ``x``'s producer into its consumers. Exact: ``x * 1.0`` is ``x`` for every float."""
+    zero = lax.optimization_barrier(jnp.int32(0))
+    one = 1.0 + 0.0 * zero.astype(x.dtype)
+    return lax.while_loop(lambda c: c[0] < zero + 1, lambda c: (c[0] + 1, c[1] * one), (zero, x))[1]
+
+
+_held.defjvp(lambda primals, tangents: (_held(primals[0]), tangents[0]))  # a while loop has no reverse mode
 
 
 def reflect(i, n):
