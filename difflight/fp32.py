@@ -408,36 +408,31 @@ def release_near_map_limit() -> bool:
     return True
 
 
-def fence(x, ndim: int = 1):
+def fence(x, ndim: int = 1, product: bool = False):
     """``x``, computed once: XLA's CPU backend does not fuse its producers into its consumers.
 
     XLA duplicates cheap producers into each consumer's loop, so a small value (the light
     vector, a primitive's plane coefficients) that is broadcast or gathered to every fragment
-    would be recomputed for every fragment, several times over.
+    would be recomputed for every fragment, several times over; so would a value per fragment
+    read by several consumers (the interpolated varyings).
 
-    Up to `_HELD_MAX` values, ``x`` is passed through a loop XLA cannot see through (`_held`),
-    exact for every value. A larger ``x`` (one value per fragment) has each row (its last
-    ``ndim`` axes, flattened) multiplied by the identity matrix: a real matrix product, which
-    XLA does not fuse either. That product is exact, except that it turns -0 into +0 (which no
-    output byte can tell: zeros reach the colour only through sums, products, comparisons and
-    the clamp) and that a NaN or an infinity spreads along its row (rows are one primitive's
-    values, which a NaN spoils anyway).
+    ``x`` passes through a loop XLA cannot see through (`_held`), exact for every value.
+    ``product``: each row of ``x`` (its last ``ndim`` axes, flattened) is multiplied by the
+    identity matrix instead, a real matrix product, which XLA does not fuse either. It is
+    exact, except that it turns -0 into +0 (which no output byte can tell: zeros reach the
+    colour only through sums, products, comparisons and the clamp) and that a NaN or an
+    infinity spreads along its row. The product costs about 70 us even for a few values (a
+    call into Eigen), the loop a pass over ``x``; which one the consumers run faster after
+    depends on them (`difflight.interpolate` uses the product for one pair of values per
+    fragment, measured faster there).
     """
     if _PLAIN[0] or x.ndim == 0:
         return x
-    if x.size <= _HELD_MAX and jnp.issubdtype(x.dtype, jnp.floating):
+    if not product and jnp.issubdtype(x.dtype, jnp.floating):
         return _held(x)
     k = math.prod(x.shape[x.ndim - ndim:])
     y = jnp.matmul(x.reshape(-1, k), jnp.eye(k, dtype=x.dtype), precision=lax.Precision.HIGHEST)
     return y.reshape(x.shape)
-
-
-# The matrix product costs about 70 us even for a few values (a call into Eigen), and a
-# shading program has half a dozen such fences per primitive: held by a loop instead, the 8-bit
-# render's program takes 5.8 -> 5.3 ms (sphere 10k at 512x512), 4.4 -> 3.9 ms (torus 10k at
-# 512x512). For one value per fragment the product is faster (XLA fuses around the loop less
-# well: sphere 512 +0.3 ms).
-_HELD_MAX = 100_000
 
 
 @jax.custom_jvp

@@ -252,8 +252,10 @@ def surface(interp: str, vertices, normals, face_normals, faces, mv, nmat, frags
 
 def _normalize_pair(a, b):
     """``normalize(a), normalize(b)`` (`difflight.fp32.normalize`, bit for bit) for (N, 3)
-    vectors, with both 1 / length computed once per fragment (fenced), not once per component."""
-    r = fence(jnp.stack([inv_length(a), inv_length(b)], axis=-1))
+    vectors, with both 1 / length computed once per fragment (fenced), not once per component.
+    Fenced by the identity product: held by the loop instead, an 8-bit render of the 10k sphere
+    at 512x512 takes 0.1-0.2 ms longer."""
+    r = fence(jnp.stack([inv_length(a), inv_length(b)], axis=-1), product=True)
     return scale_unit(a, r[:, 0:1]), scale_unit(b, r[:, 1:2])
 
 

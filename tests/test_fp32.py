@@ -71,26 +71,25 @@ def test_barrier_changes_no_value_and_passes_gradients():
 
 
 def test_fence_keeps_every_value_and_passes_gradients_and_vmap():
-    """`fence` stops XLA fusing a value's producer into its consumers: a small one is held by a
-    loop that XLA keeps (it cannot know its trip count), bit for bit (-0, NaN, infinity); a
-    large one goes through the identity product (equal values). Gradients pass unchanged (the
-    loop has no reverse mode of its own) and it batches."""
-    small = jnp.array([[0.0, -0.0, 1.5], [-3e38, np.inf, -np.inf], [np.nan, 1e-30, -2.0]], jnp.float32)
-    held = jax.jit(lambda v: fp32.fence(v * 2.0))
+    """`fence` stops XLA fusing a value's producer into its consumers: by default it holds it
+    with a loop that XLA keeps (it cannot know its trip count), bit for bit (-0, NaN,
+    infinity); with ``product`` through the identity product (equal values). Gradients pass
+    unchanged (the loop has no reverse mode of its own) and it batches."""
+    x = jnp.array([[0.0, -0.0, 1.5], [-3e38, np.inf, -np.inf], [np.nan, 1e-30, -2.0]], jnp.float32)
     with np.errstate(over="ignore", invalid="ignore"):  # -3e38 * 2 overflows, as on the device
-        want = np.asarray(small) * np.float32(2.0)
-    got = np.asarray(held(small))
+        want = np.asarray(x) * np.float32(2.0)
+    held = jax.jit(lambda v: fp32.fence(v * 2.0))
+    got = np.asarray(held(x))
     np.testing.assert_array_equal(got, want)
     np.testing.assert_array_equal(np.signbit(got), np.signbit(want))
-    assert "while" in held.lower(small).compile().as_text()  # not optimized away
-    big = jnp.asarray(np.random.default_rng(1).normal(size=(fp32._HELD_MAX // 3 + 1, 3)).astype(np.float32))
-    assert big.size > fp32._HELD_MAX
-    np.testing.assert_array_equal(np.asarray(jax.jit(fp32.fence)(big)), np.asarray(big))
-    for v in (small[:2, :2] + 1.0, big):
-        g = jax.grad(lambda w: jnp.sum(3.0 * fp32.fence(w)))(v)
+    assert "while" in held.lower(x).compile().as_text()  # not optimized away
+    v = jnp.asarray(np.random.default_rng(1).normal(size=(40, 3)).astype(np.float32))
+    np.testing.assert_array_equal(np.asarray(jax.jit(lambda w: fp32.fence(w, product=True))(v)), np.asarray(v))
+    for product in (False, True):
+        g = jax.grad(lambda w: jnp.sum(3.0 * fp32.fence(w, product=product)))(v)
         np.testing.assert_array_equal(np.asarray(g), np.full(v.shape, 3.0, np.float32))
-    batched = jax.vmap(lambda w: fp32.fence(w) * 2.0)(small)
-    np.testing.assert_array_equal(np.asarray(batched), want)
+        batched = jax.vmap(lambda w: fp32.fence(w, product=product) * 2.0)(v)
+        np.testing.assert_array_equal(np.asarray(batched), np.asarray(v) * np.float32(2.0))
 
 
 def test_stage_jit_keeps_its_options_and_nests():
