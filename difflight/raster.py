@@ -811,15 +811,15 @@ def rasterize(clip, faces, width: int, height: int, once: bool = False) -> Fragm
     with jax.enable_x64(True):
         clip, faces = jnp.asarray(clip, jnp.float32), jnp.asarray(faces, jnp.int32)
         ntri = faces.shape[0]
+        none, key = np.zeros(0, np.int32), (ntri, width, height)
+        speculate = ntri <= SPECULATE and not _CLIPPED.get(key, False)
+        _compile_ahead(clip, faces, width, height, speculate)  # before the first call: the codes' included
         codes = _tri_codes(clip, faces)
 
         def set_up(direct, cl_ids, cl_mask):  # -> recipe, prims, order
             recipe, corners, order = _prepare(clip, faces, direct, cl_ids, cl_mask, width=width, height=height)
             return recipe, _setup(corners, width=width, height=height), order
 
-        none, key = np.zeros(0, np.int32), (ntri, width, height)
-        speculate = ntri <= SPECULATE and not _CLIPPED.get(key, False)
-        _compile_ahead(clip, faces, width, height, speculate)
         if speculate:  # set up as if nothing needed clipping while the codes come back
             recipe, prims, order = set_up(None, none, none)
         tri_mask = np.asarray(codes).astype(np.int32)
