@@ -442,7 +442,7 @@ def _bands(snapped, bbox, prim, first):
     e = _edge_table(corners[:, 0:3], corners[:, 3:6])  # (Nb, 9): exact, and cheaper than reading it
     j = (box[:, 2] + first)[:, None] + jnp.arange(BAND, dtype=f64)[None, :]  # (Nb, BAND)
     lo, hi = box[:, 0:1], box[:, 1:2]
-    empty = j > box[:, 3:4]
+    empty = (j > box[:, 3:4]) | (prim < 0)[:, None]  # padding (-1) has no samples
     for m in range(3):
         c, di, dj = e[:, 3 * m:3 * m + 1], e[:, 3 * m + 1:3 * m + 2], e[:, 3 * m + 2:3 * m + 3]
         a = c + j * dj  # the edge function at pixel (0, j): exact
@@ -677,7 +677,8 @@ _PAD_K0 = np.float32(1 << 24)  # a padding job's first sample: beyond every band
 
 
 def _band_list(nbands: np.ndarray):
-    """(prim (Nb,), first row offset (Nb,)) int32 for every band of every primitive, padded.
+    """(prim (Nb,), first row offset (Nb,)) int32 for every band of every primitive, padded
+    with prim -1 (`_bands` gives padding no samples, so no jobs).
 
     Band k of every primitive that has one, for k = 0, 1, ...: each pass keeps the primitives
     with more bands, so the work is the number of bands (np.repeat costs several times more).

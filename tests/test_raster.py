@@ -935,3 +935,26 @@ def test_first_rasterization_near_the_mapping_limit_drops_programs_and_draws_the
     for f in (b, c):
         for name in ("tri", "mask", "prim", "depth", "bary"):
             np.testing.assert_array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(f, name)), err_msg=name)
+
+
+@pytest.mark.parametrize("ntri", [5, 37])
+def test_depth_test_is_given_each_covered_sample_once(monkeypatch, ntri):
+    """The samples handed to the depth test are exactly the covered pixels of each triangle,
+    each once: no sample outside a triangle, and none for the padding that rounds the band
+    list up (a padding band names no primitive; drawing the last one's first band again for
+    it would give the same image, slower). Counted against each triangle rasterized alone."""
+    from difflight import raster
+
+    W = H = 64
+    rng = np.random.default_rng(ntri)
+    tris = [[tuple(int(v) for v in rng.integers(0, W * ONE, 2)) for _ in range(3)] for _ in range(ntri - 1)]
+    tris.append([(ONE, ONE), (60 * ONE, 2 * ONE), (30 * ONE, 60 * ONE)])  # the last: large, so its bands have samples
+    clip = np.concatenate([clip_from_fixed(t, W, H) for t in tris])
+    faces = np.arange(3 * ntri, dtype=np.int32).reshape(ntri, 3)
+    alone = sum(int(np.asarray(raster_one(t, W, H).mask).sum()) for t in tris)
+    counts = []
+    jobs = raster._jobs
+    monkeypatch.setattr(raster, "_jobs", lambda count, once=False: counts.append(np.array(count)) or jobs(count, once))
+    rasterize(clip, faces, W, H)
+    (count,) = counts
+    assert count.sum() == alone > 0
