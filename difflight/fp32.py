@@ -416,7 +416,8 @@ def fence(x, ndim: int = 1, product: bool = False):
     would be recomputed for every fragment, several times over; so would a value per fragment
     read by several consumers (the interpolated varyings).
 
-    ``x`` passes through a loop XLA cannot see through (`_held`), exact for every value.
+    ``x`` passes through a loop XLA cannot see through (`_held`), exact for every value, float
+    or integer.
     ``product``: each row of ``x`` (its last ``ndim`` axes, flattened) is multiplied by the
     identity matrix instead, a real matrix product, which XLA does not fuse either. It is
     exact, except that it turns -0 into +0 (which no output byte can tell: zeros reach the
@@ -428,7 +429,7 @@ def fence(x, ndim: int = 1, product: bool = False):
     """
     if _PLAIN[0] or x.ndim == 0:
         return x
-    if not product and jnp.issubdtype(x.dtype, jnp.floating):
+    if not product and (jnp.issubdtype(x.dtype, jnp.floating) or jnp.issubdtype(x.dtype, jnp.integer)):
         return _held(x)
     k = math.prod(x.shape[x.ndim - ndim:])
     y = jnp.matmul(x.reshape(-1, k), jnp.eye(k, dtype=x.dtype), precision=lax.Precision.HIGHEST)
@@ -439,8 +440,12 @@ def fence(x, ndim: int = 1, product: bool = False):
 def _held(x):
     """``x`` through a ``while`` loop whose trip count (1) and factor (1.0) XLA cannot know (an
     optimization barrier hides the 0 they derive from), so it neither removes the loop nor
-    fuses ``x``'s producer into its consumers. Exact: ``x * 1.0`` is ``x`` for every float."""
+    fuses ``x``'s producer into its consumers. Exact: ``x * 1.0`` is ``x`` for every float, and
+    an integer ``x`` gets ``+ 0``."""
     zero = lax.optimization_barrier(jnp.int32(0))
+    if jnp.issubdtype(x.dtype, jnp.integer):
+        keep = zero.astype(x.dtype)
+        return lax.while_loop(lambda c: c[0] < zero + 1, lambda c: (c[0] + 1, c[1] + keep), (zero, x))[1]
     one = 1.0 + 0.0 * zero.astype(x.dtype)
     return lax.while_loop(lambda c: c[0] < zero + 1, lambda c: (c[0] + 1, c[1] * one), (zero, x))[1]
 

@@ -56,7 +56,7 @@ import numpy as np
 from jax import lax
 
 from .errors import InputError
-from .fp32 import ahead, fma, jit, mat_vec, mul, release_near_map_limit
+from .fp32 import ahead, fence, fma, jit, mat_vec, mul, release_near_map_limit
 
 SUBPIXEL_BITS = 8
 ONE = 1 << SUBPIXEL_BITS  # one pixel in fixed point
@@ -496,14 +496,18 @@ def _cover(buf, bands, zplane, order, idx, k0, *, area: int, width: int):
             passed = k >= s[r]
             pi = pi + jnp.where(passed, (lo_b[:, r:r + 1] - s[r]) - (lo_b[:, r - 1:r] - s[r - 1]), 0.0)
             pj = pj + passed.astype(f32)
+        # the pixel's index, computed once (`fence`): the scatter takes it, and the depth reads
+        # the pixel back from it (an integer division by a constant) instead of walking the rows
+        # again (the 10k sphere at 512x512: depth test 3.9 -> 3.5 ms)
+        pix = fence(pj.astype(jnp.int32) * width + pi.astype(jnp.int32))
+        row = pix // width
         zp = zplane[p]
-        z = plane_eval((zp[:, 0:1], zp[:, 1:2], zp[:, 2:3]), pi, pj)
+        z = plane_eval((zp[:, 0:1], zp[:, 1:2], zp[:, 2:3]), pix - row * width, row)
         d = _depth_key(z)
         inside = (k < s[BAND]) & (d < DEPTH_MAX)  # LESS against the cleared depth 1.0
         # a sample that is not drawn scatters the empty key (a no-op for min) to wherever its
-        # index points: the index needs no coverage or depth, which XLA would compute twice
+        # index points
         key = jnp.where(inside, (d << 32) | order[p][:, None], _EMPTY)
-        pix = pj.astype(jnp.int32) * width + pi.astype(jnp.int32)
         return buf.at[pix.reshape(-1)].min(key.reshape(-1), mode="drop"), None
 
     buf, _ = lax.scan(step, buf, (idx, k0))

@@ -90,6 +90,17 @@ def test_fence_keeps_every_value_and_passes_gradients_and_vmap():
         np.testing.assert_array_equal(np.asarray(g), np.full(v.shape, 3.0, np.float32))
         batched = jax.vmap(lambda w: fp32.fence(w, product=product) * 2.0)(v)
         np.testing.assert_array_equal(np.asarray(batched), np.asarray(v) * np.float32(2.0))
+    # integers (the depth test's pixel indices) are held by the loop too, every value kept
+    for dtype in (np.int32, np.int64, np.uint8):
+        info = np.iinfo(dtype)
+        n = np.array([info.min, info.min + 1, -1 if info.min else 1, 0, 1, 7, info.max - 1, info.max], dtype)
+        held_int = jax.jit(lambda w: fp32.fence(w ^ w.dtype.type(5)))
+        with jax.enable_x64(True):
+            got = np.asarray(held_int(n))
+            text = held_int.lower(n).compile().as_text()
+        assert got.dtype == dtype
+        np.testing.assert_array_equal(got, n ^ dtype(5))
+        assert "while" in text
 
 
 def test_stage_jit_keeps_its_options_and_nests():
