@@ -468,8 +468,8 @@ def _unpack(packed):
     return (packed >> _SPAN_BITS).astype(jnp.float32), (packed & ((1 << _SPAN_BITS) - 1)).astype(jnp.float32)
 
 
-@jit(static_argnames=("area", "width"), donate_argnames=("buf",))
-def _cover(buf, bands, zplane, order, idx, k0, *, area: int, width: int):
+@jit(static_argnames=("area", "width", "hold"), donate_argnames=("buf",))
+def _cover(buf, bands, zplane, order, idx, k0, *, area: int, width: int, hold: bool = True):
     """Depth-test the jobs ``idx`` (nchunks, n) into ``buf``.
 
     A job is ``area`` samples of a band (``bands``: what `_bands` returns and the bands'
@@ -478,6 +478,9 @@ def _cover(buf, bands, zplane, order, idx, k0, *, area: int, width: int):
     k, at pixel ``first_r + k - S_r``. Padding has ``k0`` beyond any band. Covered by
     construction, a sample is drawn if it passes the depth test: LESS against the cleared
     1.0, then the lowest key wins (``zplane`` (P, 3), ``order`` (P,) the primitives').
+    ``hold``: the pixel index is computed once (fenced) and the depth's pixel read back from
+    it, faster to run; otherwise the rows are walked twice, faster to compile (by 0.04 s a
+    kernel: for a rasterization made once).
     """
     f32 = jnp.float32
     kf = jnp.arange(area, dtype=f32)[None, :]
@@ -496,13 +499,16 @@ def _cover(buf, bands, zplane, order, idx, k0, *, area: int, width: int):
             passed = k >= s[r]
             pi = pi + jnp.where(passed, (lo_b[:, r:r + 1] - s[r]) - (lo_b[:, r - 1:r] - s[r - 1]), 0.0)
             pj = pj + passed.astype(f32)
-        # the pixel's index, computed once (`fence`): the scatter takes it, and the depth reads
+        # ``hold``: the pixel's index computed once (`fence`): the scatter takes it, and the depth reads
         # the pixel back from it (an integer division by a constant) instead of walking the rows
         # again (the 10k sphere at 512x512: depth test 3.9 -> 3.5 ms)
-        pix = fence(pj.astype(jnp.int32) * width + pi.astype(jnp.int32))
-        row = pix // width
+        pix = pj.astype(jnp.int32) * width + pi.astype(jnp.int32)
+        if hold:
+            pix = fence(pix)
+            pj = pix // width
+            pi = pix - pj * width
         zp = zplane[p]
-        z = plane_eval((zp[:, 0:1], zp[:, 1:2], zp[:, 2:3]), pix - row * width, row)
+        z = plane_eval((zp[:, 0:1], zp[:, 1:2], zp[:, 2:3]), pi, pj)
         d = _depth_key(z)
         inside = (k < s[BAND]) & (d < DEPTH_MAX)  # LESS against the cleared depth 1.0
         # a sample that is not drawn scatters the empty key (a no-op for min) to wherever its
@@ -857,6 +863,7 @@ def rasterize(clip, faces, width: int, height: int, once: bool = False) -> Fragm
             grid = _pad(ids, n * nchunks).reshape(nchunks, n)
             starts = np.full(n * nchunks, _PAD_K0, np.float32)
             starts[: len(ids)] = k0
-            buf = _cover(buf, bands, prims.zplane, order, grid, starts.reshape(nchunks, n), area=area, width=width)
+            buf = _cover(buf, bands, prims.zplane, order, grid, starts.reshape(nchunks, n), area=area, width=width,
+                         hold=not once)
         tri, mask, prim = _resolve(buf, clip_slot, width=width, height=height, ntri=ntri)
         return Fragments(tri, mask, prim, prims, recipe, jax.device_put(np.maximum(padded, 0)))  # jnp.asarray: a program
