@@ -20,6 +20,7 @@ per-vertex colours and their interpolation).
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -83,6 +84,14 @@ class FragmentList(NamedTuple):
     vrank: np.ndarray
 
 
+@functools.lru_cache(maxsize=8)
+def _iota(n: int) -> np.ndarray:
+    """0 .. n - 1 as int32, read-only (shared by every rasterization of ``n`` pixels)."""
+    out = np.arange(n, dtype=np.int32)
+    out.flags.writeable = False
+    return out
+
+
 def _ranks(seen: np.ndarray):
     """The indices where ``seen`` (bool) holds, and each index's rank among them."""
     return np.flatnonzero(seen), np.maximum(np.cumsum(seen, dtype=np.int32) - 1, 0)
@@ -108,7 +117,7 @@ def fragment_list(frags: Fragments, faces: np.ndarray, nverts: int | None = None
     faces = np.asarray(faces)
     seen = _visible(frags.prim, frags.mask, frags.prims.valid.shape[0])  # dispatched first
     mask = np.asarray(frags.mask).reshape(-1)
-    pix = np.flatnonzero(mask).astype(np.int32)
+    pix = _iota(mask.size)[mask]  # int32 at once: half the time of flatnonzero and a cast
     vis, rank = _ranks(np.asarray(seen))
     ntri = len(faces)
     tris = np.concatenate([vis[vis < ntri], np.asarray(frags.clip_tri)]).astype(np.int64)
