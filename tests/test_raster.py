@@ -780,6 +780,9 @@ def test_depth_intersecting_triangles():
 # two triangles clipped at the viewport, found by hypothesis: the fans differ in order
 @example(verts=[(-1.0625, -0.671875, 0.0, 1.0), (0.0, 0.0, 0.0, 1.0), (0.75, 0.5, 0.0, 1.0)])
 @example(verts=[(0.0, -1.015625, -0.75, 1.0), (0.0, 0.0, 0.0, 1.0), (0.875, 0.0, 0.0, 0.5)])
+# clipped at the top, its depth rising 3.7 per pixel: depths 1.1e-5 apart
+@example(verts=[(0.2820645272731781, 1.0964018106460571, 0.53125, 1.257154941558838),
+                (0.30474531650543213, 0.9453125, -0.5625, 1.0), (0.53125, 0.0, 0.6875, 1.0)])
 def test_winding_does_not_matter(verts):
     """Clockwise and counter-clockwise orders of the same triangle draw the same fragments."""
     W = H = 32
@@ -796,11 +799,16 @@ def test_winding_does_not_matter(verts):
     # Barycentrics and depth agree to float32 rounding only: like llvmpipe, difflight sets the
     # planes up in an order that depends on the winding (a counter-clockwise triangle as
     # (v1, v0, v2)) and clips the two windings into differently ordered fans, so the float32
-    # plane arithmetic rounds differently (measured: up to 1.8e-6 in a barycentric and 2.1e-6 in
-    # depth for triangles clipped at the viewport).
+    # plane arithmetic rounds differently (measured: up to 1.8e-6 in a barycentric and 6.6e-6 in
+    # depth for triangles clipped at the viewport). A clipped corner's window position moves by
+    # its float32 rounding (a few 1e-6 pixel), so the depth moves by that times the plane's
+    # slope: the bound grows with it (the depth's change per pixel, in float64 from the corners).
     m = f_ccw.mask
     assert np.allclose(f_ccw.bary[m], f_cw.bary[m][:, [0, 2, 1]], rtol=0, atol=2e-5)
-    assert np.allclose(f_ccw.depth, f_cw.depth, rtol=0, atol=1e-5)
+    c = v.astype(np.float64)
+    z = (c[:, 2] / c[:, 3] + 1) / 2
+    dzdx, dzdy, _ = np.linalg.solve(np.stack([win[:, 0], win[:, 1], np.ones(3)], 1), z)
+    assert np.allclose(f_ccw.depth, f_cw.depth, rtol=0, atol=1e-5 * (1 + abs(dzdx) + abs(dzdy)))
 
 
 def test_clockwise_and_counterclockwise_both_draw():
