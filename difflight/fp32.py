@@ -19,7 +19,11 @@ into ``a * broadcast(1 / b)``; so a plain float32 ``a * b``, ``1 / sqrt(x)`` or 
 not enough. `mul`, `div` and `sqrt` are primitives of their own that compute in float32 and
 pass their result (and `div` a broadcast divisor) through `_ir_keep`, a select that changes no
 value but that neither LLVM's contraction nor XLA's rewrites look through. `fma` emulates a
-true FMA in float64, so it is fused whatever the CPU. Inputs and results are float32.
+true FMA in float64, so it is fused whatever the CPU. `fmuladd` is the plain ``a * b + c``
+that XLA contracts, as LLVM contracts llvmpipe's ``llvm.fmuladd``: fused where the CPU has an
+FMA, as the driver's, for the per-fragment planes and the pow polynomials, where the float64
+emulation cost the 10k sphere's 8-bit render at 512x512 about 0.5 ms. Inputs and results are
+float32.
 Everything is differentiable; `normalize` of a zero vector and `safe_pow` at a base <= 0
 return 0 with finite gradients (the double-``where`` pattern).
 """
@@ -164,6 +168,7 @@ def _sqrt_jvp(bind, primals, tangents):
 
 _mul = _primitive("mul", lambda a, b, s: _ir_keep(hlo.multiply(a, b), s), _mul_jvp, 2)
 _fma = _primitive("fma", _ir_fma, _fma_jvp, 3)
+_fmuladd = _primitive("fmuladd", lambda a, b, c, s: hlo.add(hlo.multiply(a, b), c), _fma_jvp, 3)
 _div = _primitive("div", lambda a, b, s: _ir_keep(hlo.divide(a, b), s), _div_jvp, 2, hide_broadcasts=True)
 _sqrt = _primitive("sqrt", lambda a, s: _ir_keep(hlo.sqrt(a), s), _sqrt_jvp, 1)
 
@@ -188,6 +193,20 @@ def fma(a, b, c):
     if _PLAIN[0]:
         return jnp.multiply(a, b) + c
     return _fma(*_ranked(a, b, c))
+
+
+def fmuladd(a, b, c):
+    """float32 ``a * b + c`` as LLVM's ``llvm.fmuladd``, which llvmpipe's generated code uses:
+    one fused multiply-add where the CPU has one, a product and a sum otherwise. XLA's CPU
+    compiler contracts the product into the sum just as LLVM does for the driver (checked bit
+    for bit against a correctly rounded fma by ``tests/test_fp32.py``, and end to end by the
+    parity matrix), at the cost of one instruction where `fma` converts to float64 and back.
+    Only where the product has no other use: LLVM fuses a product it computes once for
+    several sums into none of them (so the viewport transform, whose product the unfused
+    variant shares, keeps `fma`)."""
+    if _PLAIN[0]:
+        return jnp.multiply(a, b) + c
+    return _fmuladd(*_ranked(a, b, c))  # one primitive, so that an eager call fuses too
 
 
 def div(a, b):
@@ -242,10 +261,10 @@ def _polynomial(x, coeffs):
     for i in range(len(coeffs) - 1, -1, -1):
         c = jnp.asarray(coeffs[i], f32)
         if i % 2 == 0:
-            even = jnp.broadcast_to(c, x.shape) if even is None else fma(x2, even, c)
+            even = jnp.broadcast_to(c, x.shape) if even is None else fmuladd(x2, even, c)
         else:
-            odd = jnp.broadcast_to(c, x.shape) if odd is None else fma(x2, odd, c)
-    return fma(odd, x, even)
+            odd = jnp.broadcast_to(c, x.shape) if odd is None else fmuladd(x2, odd, c)
+    return fmuladd(odd, x, even)
 
 
 def log2_approx(x):
@@ -257,7 +276,7 @@ def log2_approx(x):
     k = lax.bitcast_convert_type((jnp.clip(254 - e, 1, 254) << 23).astype(jnp.uint32), f32)  # d mant / dx
     mant = _straight(mant, x, k)
     y = div(mant - 1.0, mant + 1.0)
-    return fma(y, _polynomial(mul(y, y), LOG2_POLY), logexp)
+    return fmuladd(y, _polynomial(mul(y, y), LOG2_POLY), logexp)
 
 
 def exp2_approx(t):

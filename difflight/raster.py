@@ -56,7 +56,7 @@ import numpy as np
 from jax import lax
 
 from .errors import InputError
-from .fp32 import ahead, fence, fma, jit, mat_vec, mul, release_near_map_limit
+from .fp32 import ahead, fence, fma, fmuladd, jit, mat_vec, mul, release_near_map_limit
 
 SUBPIXEL_BITS = 8
 ONE = 1 << SUBPIXEL_BITS  # one pixel in fixed point
@@ -370,7 +370,7 @@ def plane_eval(coef, i, j):
     """Evaluate a plane at integer pixel (i, j): ``fma(dady, j, fma(dadx, i, a0))``."""
     a0, dadx, dady = coef
     fi, fj = i.astype(jnp.float32), j.astype(jnp.float32)
-    return fma(dady, fj, fma(dadx, fi, a0))
+    return fmuladd(dady, fj, fmuladd(dadx, fi, a0))
 
 
 # --- coverage and depth ---------------------------------------------------------------------

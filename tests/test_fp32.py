@@ -61,6 +61,35 @@ def test_fma_is_fused(xyz):
     assert np.mean(got != a * b + c) > 0.01
 
 
+def _cpu_has_fma() -> bool:
+    with open("/proc/cpuinfo") as fh:
+        return any(line.startswith("flags") and " fma " in f" {line.split(':', 1)[1]} " for line in fh)
+
+
+@pytest.mark.parametrize("quick", [False, True])
+def test_fmuladd_rounds_as_llvm_fmuladd_on_this_cpu(xyz, quick):
+    """`fmuladd` is one correctly rounded fused multiply-add on a CPU with FMA (as llvmpipe's
+    ``llvm.fmuladd``), a rounded product and sum without: compiled with either set of loop
+    emitters, chained as in a polynomial and a plane (its sum the next one's addend), batched,
+    and with the derivative of ``a b + c``."""
+    a, b, c = xyz
+    fused = (a.astype(np.float64) * b + c).astype(np.float32)
+    want = fused if _cpu_has_fma() else a * b + c
+    assert np.mean(fused != a * b + c) > 0.01  # the data does tell fused from unfused
+    got = np.asarray(fp32.jit(fp32.fmuladd, quick=quick)(a, b, c))
+    np.testing.assert_array_equal(got, want)
+    chain = fp32.jit(lambda a, b, c: fp32.fmuladd(c, b, fp32.fmuladd(a, b, c)), quick=quick)
+    inner = want
+    want2 = (c.astype(np.float64) * b + inner).astype(np.float32) if _cpu_has_fma() else c * b + inner
+    np.testing.assert_array_equal(np.asarray(chain(a, b, c)), want2)
+    x = a.reshape(-1, 8)[:64]
+    row = (x.astype(np.float64) * b[:8] + c[:8]).astype(np.float32) if _cpu_has_fma() else x * b[:8] + c[:8]
+    np.testing.assert_array_equal(np.asarray(jax.vmap(fp32.fmuladd, in_axes=(0, None, None))(x, b[:8], c[:8])), row)
+    np.testing.assert_array_equal(np.asarray(fp32.fmuladd(x, b[:8], c[:8])), row)  # eager: the same
+    g = jax.grad(lambda x, y, z: fp32.fmuladd(x, y, z), argnums=(0, 1, 2))(jnp.float32(2.0), jnp.float32(3.0), jnp.float32(5.0))
+    assert [float(v) for v in g] == [3.0, 2.0, 1.0]
+
+
 def test_barrier_changes_no_value_and_passes_gradients():
     x = jnp.array([0.0, -0.0, 1.5, -3e38, np.inf, -np.inf, np.nan], jnp.float32)
     y = np.asarray(fp32.mul(x, jnp.ones_like(x)))
