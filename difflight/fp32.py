@@ -34,6 +34,8 @@ import concurrent.futures
 import contextlib
 import functools
 import math
+import os
+import sys
 import warnings
 
 import jax
@@ -423,8 +425,20 @@ def release_near_map_limit() -> bool:
     jax.clear_caches()
     warnings.warn(f"difflight: compiled programs held {held:,} memory mappings of the {limit:,} this process may "
                   "have (vm.max_map_count): dropped them; each compiles again when next needed", RuntimeWarning,
-                  stacklevel=2)
+                  stacklevel=_caller_level())
     return True
+
+
+_PACKAGE = os.path.dirname(os.path.abspath(__file__)) + os.sep
+
+
+def _caller_level() -> int:
+    """The ``stacklevel`` of the first frame outside difflight, for `warnings.warn` called in
+    the frame that calls this: a warning raised deep in a render then names the user's line."""
+    frame, level = sys._getframe(2), 2
+    while frame.f_back is not None and frame.f_code.co_filename.startswith(_PACKAGE):
+        frame, level = frame.f_back, level + 1
+    return level
 
 
 def fence(x, ndim: int = 1, product: bool = False):

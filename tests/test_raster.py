@@ -919,7 +919,7 @@ def test_rasterization_made_once_gives_the_same_fragments(mesh, size):
 def test_first_rasterization_near_the_mapping_limit_drops_programs_and_draws_the_same(monkeypatch):
     """A first rasterization of shapes in a process that holds more than half its limit on
     memory mappings drops JAX's compiled programs first (`difflight.fp32.release_near_map_limit`),
-    warns, and draws the same fragments; a rasterization of shapes seen before does not look."""
+    warns (at the caller's line), and draws the same fragments; a rasterization of shapes seen before does not look."""
     import warnings
 
     import difflight as dl
@@ -931,8 +931,9 @@ def test_first_rasterization_near_the_mapping_limit_drops_programs_and_draws_the
     a = raster.rasterize(clip, m["faces"], 72, 56)
     monkeypatch.setattr(fp32, "_map_limit", lambda: 2)
     raster._SEEN.clear()  # as after 64 other shapes: these count as new
-    with pytest.warns(RuntimeWarning, match="memory mappings"):
+    with pytest.warns(RuntimeWarning, match="memory mappings") as record:
         b = raster.rasterize(clip, m["faces"], 72, 56)
+    assert [w.filename for w in record] == [__file__]  # the caller's line, not difflight's
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         c = raster.rasterize(clip, m["faces"], 72, 56)  # seen: not looked at
