@@ -65,14 +65,23 @@ def timed(fn, repeat: int, warmup: int = 1) -> float:
     return statistics.median(seconds(fn) for _ in range(repeat))
 
 
+# A pair of calls cheaper than this gets more rounds than ``--repeat`` (up to `MAX_ROUNDS`), so
+# that each row takes about this long: the cheap rows are the noisiest (the 10k sphere at
+# 512x512 measured 1.79x-2.10x across two runs of 15 rounds).
+ROW_SECONDS = 1.0
+MAX_ROUNDS = 61
+
+
 def timed_pair(fn_a, fn_b, repeat: int):
-    """(median seconds of ``fn_a``, of ``fn_b``, median of their per-round ratio a/b), the calls
-    interleaved after one warm-up each: on a shared machine whose speed drifts, both sides of
-    each ratio see the same moment."""
-    fn_a(), fn_b()
-    rounds = [(seconds(fn_a), seconds(fn_b)) for _ in range(repeat)]
+    """(median seconds of ``fn_a``, of ``fn_b``, median of their per-round ratio a/b, rounds),
+    the calls interleaved after one warm-up each: on a shared machine whose speed drifts, both
+    sides of each ratio see the same moment. At least ``repeat`` rounds, more where a pair is
+    cheap (`ROW_SECONDS`)."""
+    first = seconds(fn_a) + seconds(fn_b)
+    n = max(repeat, min(MAX_ROUNDS, int(ROW_SECONDS / max(first, 1e-6))))
+    rounds = [(seconds(fn_a), seconds(fn_b)) for _ in range(n)]
     return (statistics.median(a for a, _ in rounds), statistics.median(b for _, b in rounds),
-            statistics.median(a / b for a, b in rounds))
+            statistics.median(a / b for a, b in rounds), n)
 
 
 def peak_rss_mb() -> float:
@@ -96,11 +105,11 @@ def bench_render(rows, quick: bool, repeat: int):
                     continue
                 scene = scene_of(mesh, size)
                 cold = seconds(lambda: dl.render_unorm8(scene))
-                ours, gl, ratio = timed_pair(lambda: dl.render_unorm8(scene), lambda: reference.render(scene), repeat)
+                ours, gl, ratio, n = timed_pair(lambda: dl.render_unorm8(scene), lambda: reference.render(scene), repeat)
                 covered = int(dl.coverage(scene).sum())
                 rows.append({"bench": "render", "mesh": kind, "triangles": int(len(mesh.faces)), "size": f"{size}x{size}",
                              "covered": covered, "difflight_ms": ours * 1e3, "gl_ms": gl * 1e3, "ratio": ratio,
-                             "first_call_s": cold, "peak_rss_mb": peak_rss_mb()})
+                             "rounds": n, "first_call_s": cold, "peak_rss_mb": peak_rss_mb()})
                 print(_fmt_row(rows[-1]), flush=True)
 
 
@@ -194,7 +203,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.bench", description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="a small subset (a few minutes)")
     ap.add_argument("--json", help="also write the rows as JSON here")
-    ap.add_argument("--repeat", type=int, default=15)
+    ap.add_argument("--repeat", type=int, default=15, help="rounds per row at least (cheap rows get more: ROW_SECONDS)")
     ap.add_argument("--fit-once", type=int, metavar="SIZE", help=argparse.SUPPRESS)  # bench_fit's new process
     args = ap.parse_args(argv)
     if args.fit_once:
