@@ -21,9 +21,8 @@ pass their result (and `div` a broadcast divisor) through `_ir_keep`, a select t
 value but that neither LLVM's contraction nor XLA's rewrites look through. `fma` emulates a
 true FMA in float64, so it is fused whatever the CPU. `fmuladd` is the plain ``a * b + c``
 that XLA contracts, as LLVM contracts llvmpipe's ``llvm.fmuladd``: fused where the CPU has an
-FMA, as the driver's, for the per-fragment planes and the pow polynomials, where the float64
-emulation cost the 10k sphere's 8-bit render at 512x512 about 0.5 ms. Inputs and results are
-float32.
+FMA, as the driver's, for the per-fragment planes (where it holds in every compiled context;
+tested). Inputs and results are float32.
 Everything is differentiable; `normalize` of a zero vector and `safe_pow` at a base <= 0
 return 0 with finite gradients (the double-``where`` pattern).
 """
@@ -200,12 +199,16 @@ def fma(a, b, c):
 def fmuladd(a, b, c):
     """float32 ``a * b + c`` as LLVM's ``llvm.fmuladd``, which llvmpipe's generated code uses:
     one fused multiply-add where the CPU has one, a product and a sum otherwise. XLA's CPU
-    compiler contracts the product into the sum just as LLVM does for the driver (checked bit
-    for bit against a correctly rounded fma by ``tests/test_fp32.py``, and end to end by the
-    parity matrix), at the cost of one instruction where `fma` converts to float64 and back.
-    Only where the product has no other use: LLVM fuses a product it computes once for
-    several sums into none of them (so the viewport transform, whose product the unfused
-    variant shares, keeps `fma`)."""
+    compiler contracts the product into the sum just as LLVM does for the driver, at the cost
+    of one instruction where `fma` converts to float64 and back; but only where the product
+    has no other use, which depends on what XLA makes of the program around it. Used for the
+    per-fragment planes (`difflight.raster.plane_eval`), where it holds in every program
+    difflight compiles: checked bit for bit against a correctly rounded fma by
+    ``tests/test_fp32.py``, end to end by the parity matrix, and in a fit's forward-mode
+    step and under ``vmap`` by ``tests/test_fit.py``. Not for the ``pow`` polynomials: there,
+    a fit's step and a batch of minnaert shadings left some of them unfused (up to 605 of
+    27,648 values of a sphere one ulp off the render's), so they keep `fma`; nor for the
+    viewport transform, whose product XLA shares with the unfused variant."""
     if _PLAIN[0]:
         return jnp.multiply(a, b) + c
     return _fmuladd(*_ranked(a, b, c))  # one primitive, so that an eager call fuses too
@@ -263,10 +266,10 @@ def _polynomial(x, coeffs):
     for i in range(len(coeffs) - 1, -1, -1):
         c = jnp.asarray(coeffs[i], f32)
         if i % 2 == 0:
-            even = jnp.broadcast_to(c, x.shape) if even is None else fmuladd(x2, even, c)
+            even = jnp.broadcast_to(c, x.shape) if even is None else fma(x2, even, c)
         else:
-            odd = jnp.broadcast_to(c, x.shape) if odd is None else fmuladd(x2, odd, c)
-    return fmuladd(odd, x, even)
+            odd = jnp.broadcast_to(c, x.shape) if odd is None else fma(x2, odd, c)
+    return fma(odd, x, even)
 
 
 def log2_approx(x):
@@ -278,7 +281,7 @@ def log2_approx(x):
     k = lax.bitcast_convert_type((jnp.clip(254 - e, 1, 254) << 23).astype(jnp.uint32), f32)  # d mant / dx
     mant = _straight(mant, x, k)
     y = div(mant - 1.0, mant + 1.0)
-    return fmuladd(y, _polynomial(mul(y, y), LOG2_POLY), logexp)
+    return fma(y, _polynomial(mul(y, y), LOG2_POLY), logexp)
 
 
 def exp2_approx(t):

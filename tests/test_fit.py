@@ -115,6 +115,30 @@ def test_solvers_all_run_and_lm_dogleg_recover(gl):
     assert all(v < init.loss * 1.0001 + 1e-3 for v in losses.values()), losses
 
 
+@pytest.mark.parametrize("model", ["lambert", "phong", "blinn", "toon", "minnaert"])
+def test_a_fits_shading_and_a_batched_one_give_the_renders_values(model):
+    """The image a fit's step shades (forward mode, `fitting._value_and_jacobian`) and a
+    `vmap` over parameters (the landscapes) are the render's, bit for bit, for every model,
+    interpolation and light: the driver's rounding must hold in every compiled context, not only
+    in the render's (an FMA that XLA contracts in one program and not in another would not)."""
+    names = {"phong": ("color", "shininess"), "blinn": ("color", "shininess"), "minnaert": ("color", "k")}.get(model, ("color",))
+    for interp in ("gouraud", "phong", "flat"):
+        for light in ("directional", "point"):
+            scene = dl.Scene(mesh=dl.builtin("sphere"), size=(40, 32), material=dl.Material(model=model, interp=interp),
+                             light=dl.Light(kind=light), camera=dl.Camera(eye=(0.0, 0.0, 1.9)))  # near enough to clip
+            f = dl.renderer(scene)
+            want = np.asarray(f({}))
+            base = pipeline.params_of(scene)
+            names_l = names + (("light_direction",) if light == "directional" else ("light_position",))
+            theta = {n: base[n] for n in names_l}
+            zeros = jnp.zeros(want.shape, jnp.float32)
+            _, _, img = jax.jit(lambda th: F._value_and_jacobian(pipeline._config(scene), names_l, f.fixed, base, zeros,
+                                                                 jnp.ones(want.shape[:2], jnp.float32), th))(theta)
+            np.testing.assert_array_equal(np.asarray(img), want, err_msg=f"{model}/{interp}/{light}: fit")
+            batch = jax.jit(jax.vmap(f))({n: jnp.stack([base[n]] * 2) for n in names_l})
+            np.testing.assert_array_equal(np.asarray(batch[1]), want, err_msg=f"{model}/{interp}/{light}: vmap")
+
+
 def test_multistart_keeps_the_best_and_reports_it():
     scene = small_scene("blinn", "phong", size=(32, 32))
     true = scene.with_overrides(shininess=60.0, color=(0.2, 0.5, 0.7))
