@@ -367,7 +367,8 @@ def plane_coefficients(xs, ys, a):
 
 
 def plane_eval(coef, i, j):
-    """Evaluate a plane at integer pixel (i, j): ``fma(dady, j, fma(dadx, i, a0))``."""
+    """Evaluate a plane at integer pixel (i, j): ``fmuladd(dady, j, fmuladd(dadx, i, a0))``, as
+    llvmpipe's generated code (`difflight.fp32.fmuladd`: fused on a CPU with FMA)."""
     a0, dadx, dady = coef
     fi, fj = i.astype(jnp.float32), j.astype(jnp.float32)
     return fmuladd(dady, fj, fmuladd(dadx, fi, a0))
@@ -479,8 +480,8 @@ def _cover(buf, bands, zplane, order, idx, k0, *, area: int, width: int, hold: b
     construction, a sample is drawn if it passes the depth test: LESS against the cleared
     1.0, then the lowest key wins (``zplane`` (P, 3), ``order`` (P,) the primitives').
     ``hold``: the pixel index is computed once (fenced) and the depth's pixel read back from
-    it, faster to run; otherwise the rows are walked twice, faster to compile (by 0.04 s a
-    kernel: for a rasterization made once).
+    it, faster to run; otherwise the rows are walked twice, faster to compile (by about 0.05 s
+    a kernel: for a rasterization made once).
     """
     f32 = jnp.float32
     kf = jnp.arange(area, dtype=f32)[None, :]
