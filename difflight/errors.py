@@ -8,9 +8,25 @@ as a traceback.
 
 from __future__ import annotations
 
+import os
+import sys
+
+_PACKAGE = os.path.dirname(os.path.abspath(__file__)) + os.sep
+
 
 class InputError(ValueError):
     """Bad input from the user: the message names the input and what was expected."""
+
+
+def outside_stacklevel() -> int:
+    """The ``stacklevel`` for `warnings.warn` that names the first frame outside difflight,
+    called in the function that warns: a warning raised deep in a render or a fit then points
+    at the user's line, however many of difflight's calls lie between (the outermost frame
+    where all of them are difflight's, as on the command line)."""
+    frame, level = sys._getframe(2), 2
+    while frame.f_back is not None and frame.f_code.co_filename.startswith(_PACKAGE):
+        frame, level = frame.f_back, level + 1
+    return level
 
 
 def require(ok: bool, where: str, expected: str, got: object = None) -> None:

@@ -375,7 +375,7 @@ def fit(scene: Scene, target, fit=("color", "shininess"), solver: str = "lm", ma
     inits = [{n: np.asarray(base[n], np.float32) for n in names}]
     inits += [{n: _spread(n, base[n], rng) for n in names} for _ in range(starts - 1)]
     # the solve is traced while the per-pixel geometry compiles (a process's first fit: -0.17 s)
-    fixed_info, fixed_now = fixed_ahead(scene, stacklevel=2)
+    fixed_info, fixed_now = fixed_ahead(scene)
     _, solve_compiled = ahead(_solve, cfg, names, solver, max_steps, rtol, atol, fixed_info, base, tj, mj, inits[0])
     fixed = fixed_now()
     solve_compiled.result()

@@ -33,8 +33,6 @@ import concurrent.futures
 import contextlib
 import functools
 import math
-import os
-import sys
 import warnings
 
 import jax
@@ -46,6 +44,8 @@ from jax.extend.core import Primitive
 from jax.extend.mlir import ir
 from jax.extend.mlir.dialects import stablehlo as hlo
 from jax.interpreters import ad, batching, mlir
+
+from .errors import outside_stacklevel
 
 f32, f64 = jnp.float32, jnp.float64
 
@@ -428,20 +428,8 @@ def release_near_map_limit() -> bool:
     jax.clear_caches()
     warnings.warn(f"difflight: compiled programs held {held:,} memory mappings of the {limit:,} this process may "
                   "have (vm.max_map_count): dropped them; each compiles again when next needed", RuntimeWarning,
-                  stacklevel=_caller_level())
+                  stacklevel=outside_stacklevel())
     return True
-
-
-_PACKAGE = os.path.dirname(os.path.abspath(__file__)) + os.sep
-
-
-def _caller_level() -> int:
-    """The ``stacklevel`` of the first frame outside difflight, for `warnings.warn` called in
-    the frame that calls this: a warning raised deep in a render then names the user's line."""
-    frame, level = sys._getframe(2), 2
-    while frame.f_back is not None and frame.f_code.co_filename.startswith(_PACKAGE):
-        frame, level = frame.f_back, level + 1
-    return level
 
 
 def fence(x, ndim: int = 1, product: bool = False):
@@ -480,10 +468,11 @@ def _held(x):
     an integer ``x`` gets ``+ 0``."""
     zero = lax.optimization_barrier(jnp.int32(0))
     if jnp.issubdtype(x.dtype, jnp.integer):
-        keep = zero.astype(x.dtype)
-        return lax.while_loop(lambda c: c[0] < zero + 1, lambda c: (c[0] + 1, c[1] + keep), (zero, x))[1]
-    one = 1.0 + 0.0 * zero.astype(x.dtype)
-    return lax.while_loop(lambda c: c[0] < zero + 1, lambda c: (c[0] + 1, c[1] * one), (zero, x))[1]
+        keep = lambda v: v + zero.astype(x.dtype)  # noqa: E731
+    else:
+        one = 1.0 + 0.0 * zero.astype(x.dtype)
+        keep = lambda v: v * one  # noqa: E731
+    return lax.while_loop(lambda c: c[0] < zero + 1, lambda c: (c[0] + 1, keep(c[1])), (zero, x))[1]
 
 
 _held.defjvp(lambda primals, tangents: (_held(primals[0]), tangents[0]))  # a while loop has no reverse mode

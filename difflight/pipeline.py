@@ -16,7 +16,7 @@ import numpy as np
 
 from . import interpolate as interp_mod
 from . import raster
-from .errors import InputError
+from .errors import InputError, outside_stacklevel
 from .fp32 import ahead, jit
 from .image import finish, finish_unorm8
 from .reflect import REFLECTION, light_vector
@@ -56,7 +56,7 @@ def _surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, fl
     return interp_mod.surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, fl)
 
 
-def _surface_inputs(scene: Scene, frags: raster.Fragments | None, stacklevel: int, once: bool = False) -> tuple:
+def _surface_inputs(scene: Scene, frags: raster.Fragments | None, once: bool = False) -> tuple:
     """Rasterize (unless ``frags`` is given; ``once``: see `raster.rasterize`) and list the
     fragments: `interpolate.surface`'s arguments after ``interp``."""
     frags = rasterize_scene(scene, once=once) if frags is None else frags
@@ -64,7 +64,7 @@ def _surface_inputs(scene: Scene, frags: raster.Fragments | None, stacklevel: in
     if fl.pix[0] == scene.width * scene.height:
         warnings.warn(f"{scene.source}: nothing visible: the mesh covers no pixel "
                       "(check camera.eye, camera.target, camera.near/far and the mesh transform)", UserWarning,
-                      stacklevel=stacklevel + 1)
+                      stacklevel=outside_stacklevel())
     m, d = scene.mesh.device, scene.device
     face_normals = scene.mesh.device_face_normals if scene.material.interp == "flat" else np.zeros((0, 3), np.float32)  # only flat uses them
     return (m["vertices"], m["normals"], face_normals, m["faces"], d["mv"], d["normal"],
@@ -73,15 +73,15 @@ def _surface_inputs(scene: Scene, frags: raster.Fragments | None, stacklevel: in
 
 def fixed_of(scene: Scene, frags: raster.Fragments | None = None) -> Fixed:
     """Rasterize once and precompute the per-pixel geometry of the scene's interpolation model."""
-    return fixed_ahead(scene, frags, stacklevel=3)[1]()
+    return fixed_ahead(scene, frags)[1]()
 
 
-def fixed_ahead(scene: Scene, frags: raster.Fragments | None = None, stacklevel: int = 2):
+def fixed_ahead(scene: Scene, frags: raster.Fragments | None = None):
     """`fixed_of` in two steps: rasterize, and start compiling the per-pixel geometry on
     `fp32.ahead`'s worker. Returns the `Fixed`'s shapes and types (to trace, meanwhile, what
     takes it: a fit's solve) and a function that waits for that compile and gives the `Fixed`."""
     interp = scene.material.interp
-    inputs = _surface_inputs(scene, frags, stacklevel=stacklevel + 1, once=True)
+    inputs = _surface_inputs(scene, frags, once=True)
     info, compiled = ahead(_surface, interp, *inputs)
     view, background = scene.device["view"], scene.device["background"]
 
@@ -174,7 +174,7 @@ def render_unorm8(scene: Scene) -> np.ndarray:
     parameters, as `renderer` keeps it), with a quarter of the read-back.
     """
     d = scene.device
-    return np.array(_render_unorm8(*_config(scene), *_surface_inputs(scene, None, stacklevel=2), d["view"], d["background"],
+    return np.array(_render_unorm8(*_config(scene), *_surface_inputs(scene, None), d["view"], d["background"],
                                    params_of(scene)))  # writable, as numpy callers expect
 
 

@@ -50,7 +50,7 @@ import jax
 import numpy as np
 
 from . import camera as cam
-from .errors import InputError
+from .errors import InputError, outside_stacklevel
 from .interpolate import INTERPS
 from .mesh import BUILTINS, Mesh, builtin, load_mesh
 from .reflect import MODELS
@@ -285,7 +285,7 @@ def scene_from_dict(doc: dict, source: str = "<scene>", base_dir: str = ".") -> 
             _fail(source, sec, "a [table]", part)
         unknown += [f"{sec}.{k}" for k in part if k not in allowed]
     if unknown:
-        warnings.warn(f"{source}: unknown keys ignored: {', '.join(unknown)}", UserWarning, stacklevel=2)
+        warnings.warn(f"{source}: unknown keys ignored: {', '.join(unknown)}", UserWarning, stacklevel=outside_stacklevel())
 
     m = doc.get("mesh", {})
     if ("path" in m) == ("builtin" in m):

@@ -73,17 +73,18 @@ def test_fmuladd_rounds_as_llvm_fmuladd_on_this_cpu(xyz, quick):
     emitters, chained as in a polynomial and a plane (its sum the next one's addend), batched,
     and with the derivative of ``a b + c``."""
     a, b, c = xyz
+    fused_cpu = _cpu_has_fma()
+
+    def want(a, b, c):  # llvm.fmuladd on this CPU, in numpy
+        return (a.astype(np.float64) * b + c).astype(np.float32) if fused_cpu else a * b + c
+
     fused = (a.astype(np.float64) * b + c).astype(np.float32)
-    want = fused if _cpu_has_fma() else a * b + c
     assert np.mean(fused != a * b + c) > 0.01  # the data does tell fused from unfused
-    got = np.asarray(fp32.jit(fp32.fmuladd, quick=quick)(a, b, c))
-    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(np.asarray(fp32.jit(fp32.fmuladd, quick=quick)(a, b, c)), want(a, b, c))
     chain = fp32.jit(lambda a, b, c: fp32.fmuladd(c, b, fp32.fmuladd(a, b, c)), quick=quick)
-    inner = want
-    want2 = (c.astype(np.float64) * b + inner).astype(np.float32) if _cpu_has_fma() else c * b + inner
-    np.testing.assert_array_equal(np.asarray(chain(a, b, c)), want2)
+    np.testing.assert_array_equal(np.asarray(chain(a, b, c)), want(c, b, want(a, b, c)))
     x = a.reshape(-1, 8)[:64]
-    row = (x.astype(np.float64) * b[:8] + c[:8]).astype(np.float32) if _cpu_has_fma() else x * b[:8] + c[:8]
+    row = want(x, b[:8], c[:8])
     np.testing.assert_array_equal(np.asarray(jax.vmap(fp32.fmuladd, in_axes=(0, None, None))(x, b[:8], c[:8])), row)
     np.testing.assert_array_equal(np.asarray(fp32.fmuladd(x, b[:8], c[:8])), row)  # eager: the same
     g = jax.grad(lambda x, y, z: fp32.fmuladd(x, y, z), argnums=(0, 1, 2))(jnp.float32(2.0), jnp.float32(3.0), jnp.float32(5.0))

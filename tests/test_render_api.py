@@ -284,9 +284,13 @@ def test_nothing_visible_is_a_warning_not_a_crash(tmp_path, capsys):
 
     scene = dl.preset("ex11_02").with_overrides(size=(24, 16), background=(0.2, 0.3, 0.4))
     away = dc.replace(scene, camera=dc.replace(scene.camera, target=(0.0, 0.0, 10.0)))
-    with pytest.warns(UserWarning, match="nothing visible"):
+    with pytest.warns(UserWarning, match="nothing visible") as record:
         img = dl.render(away)
+    with pytest.warns(UserWarning, match="nothing visible") as record8:
+        img8 = dl.render_unorm8(away)
+    assert [w.filename for w in [*record, *record8]] == [__file__, __file__]  # the caller's line, not difflight's
     np.testing.assert_allclose(img, np.broadcast_to(np.float32([0.2, 0.3, 0.4]), img.shape))
+    np.testing.assert_array_equal(img8, dl.to_unorm8(img))
     f = tmp_path / "s.toml"
     f.write_text('size = [24, 16]\n[mesh]\nbuiltin = "torus"\n[camera]\neye = [0.0, 0.0, 3.0]\ntarget = [0.0, 0.0, 10.0]\n')
     out = tmp_path / "o.png"

@@ -285,6 +285,7 @@ def test_unknown_keys_warn_and_load(tmp_path):
     for key in ("colour", "camera.zoom", "light.strength", "material.glossiness"):
         assert key in msgs
     assert "scene.toml" in msgs
+    assert {w.filename for w in record} == {__file__}  # the caller's line, not difflight's
     assert s.material.model == "lambert" and s.size == (48, 32)
 
 
