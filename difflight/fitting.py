@@ -26,7 +26,7 @@ import numpy as np
 import optimistix as optx
 
 from .errors import InputError
-from .fp32 import ahead, jit
+from .xla import ahead, jit
 from .image import read_png
 from .pipeline import Fixed, fixed_ahead, params_of, shade
 from .scene import Scene
@@ -188,7 +188,7 @@ def _solve(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask,
     whether it succeeded, the steps, and at the solution the sum of squares of the image
     residuals, their Jacobian (for the standard errors) and the image. One compiled function,
     where each of these as an operation of its own would be one more program to compile on a
-    process's first fit; `difflight.fp32.jit`, without YNNPACK (whose reductions cost this solve
+    process's first fit; `difflight.xla.jit`, without YNNPACK (whose reductions cost this solve
     2x) and ``quick``: XLA's older loop emitters compile it 0.3 s faster and run its steps about
     1.5 ms slower at 256x256 (a fit of 13 steps: 0.063 -> 0.086 s), which a process's first fit,
     the one a ``difflight fit`` makes, gains by."""

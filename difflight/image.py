@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .errors import InputError
-from .fp32 import jit
+from .xla import jit
 
 
 def finish(color, top, valid, background, shape):

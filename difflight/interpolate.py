@@ -27,7 +27,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .fp32 import fence, inv_length, jit, mat_vec, mul, normalize, scale_unit
+from .fp32 import inv_length, mat_vec, mul, normalize, scale_unit
+from .xla import fence, jit
 from .raster import ClipRecipe, Fragments, _shape_count, apply_recipe, plane_eval, plane_from_geometry, plane_geometry
 
 INTERPS = ("gouraud", "phong", "flat")
@@ -141,7 +142,7 @@ def pixel_setup(frags: Fragments, fl: FragmentList) -> PixelSetup:
     prim = fl.rank[frags.prim.reshape(-1)[safe]]  # each fragment's primitive, as an index into vis
     j, i = (safe // w).astype(jnp.int32), (safe % w).astype(jnp.int32)
     xs, ys, oow, perm = (a[vis] for a in (pr.xs, pr.ys, pr.oow, pr.perm))
-    geom = fence(plane_geometry(xs, ys))  # once per primitive (`difflight.fp32.fence`)
+    geom = fence(plane_geometry(xs, ys))  # once per primitive (`difflight.xla.fence`)
     wcoef = fence(jnp.stack(plane_from_geometry(geom, oow), axis=-1))[prim]  # gathered once
     q = plane_eval(tuple(wcoef[:, k] for k in range(3)), i, j)
     inv_w = jnp.float32(1.0) / jnp.where(valid, q, 1.0)

@@ -20,7 +20,7 @@ import numpy as np
 
 from .errors import InputError
 from .fitting import _target_and_mask, _to_device, used_parameters
-from .fp32 import jit
+from .xla import jit
 from .pipeline import fixed_of, params_of, shade
 from .scene import Scene
 

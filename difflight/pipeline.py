@@ -17,7 +17,7 @@ import numpy as np
 from . import interpolate as interp_mod
 from . import raster
 from .errors import InputError, outside_stacklevel
-from .fp32 import ahead, jit
+from .xla import ahead, jit
 from .image import finish, finish_unorm8
 from .reflect import REFLECTION, light_vector
 from .scene import Scene
@@ -78,7 +78,7 @@ def fixed_of(scene: Scene, frags: raster.Fragments | None = None) -> Fixed:
 
 def fixed_ahead(scene: Scene, frags: raster.Fragments | None = None):
     """`fixed_of` in two steps: rasterize, and start compiling the per-pixel geometry on
-    `fp32.ahead`'s worker. Returns the `Fixed`'s shapes and types (to trace, meanwhile, what
+    `xla.ahead`'s worker. Returns the `Fixed`'s shapes and types (to trace, meanwhile, what
     takes it: a fit's solve) and a function that waits for that compile and gives the `Fixed`."""
     interp = scene.material.interp
     inputs = _surface_inputs(scene, frags, once=True)

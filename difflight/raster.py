@@ -56,7 +56,8 @@ import numpy as np
 from jax import lax
 
 from .errors import InputError
-from .fp32 import ahead, fence, fma, fmuladd, jit, mat_vec, mul, release_near_map_limit
+from .fp32 import fma, fmuladd, mat_vec, mul
+from .xla import ahead, fence, jit, release_near_map_limit
 
 SUBPIXEL_BITS = 8
 ONE = 1 << SUBPIXEL_BITS  # one pixel in fixed point
@@ -790,7 +791,7 @@ _SEEN: set = set()  # (vertices, triangles, width, height) rasterized before in 
 def _compile_ahead(clip, faces, width: int, height: int, speculate: bool) -> None:
     """On the first rasterization of these shapes: the stages whose shapes the input fixes (the
     clip codes, the speculative set-up, the cleared buffer, the resolve) are traced here and
-    compiled on `fp32.ahead`'s worker, each while the next one traces (a process's first fit
+    compiled on `xla.ahead`'s worker, each while the next one traces (a process's first fit
     at 256x256: -0.15 s). Nothing on later ones: a traced stage costs 0.2 ms to look up again."""
     key = (len(clip), len(faces), width, height)
     if key in _SEEN:

@@ -26,7 +26,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from .fp32 import dot, fence, mat_vec, mul, normalize, reflect, safe_pow
+from .fp32 import dot, mat_vec, mul, normalize, reflect, safe_pow
+from .xla import fence
 
 MODELS = ("lambert", "phong", "blinn", "toon", "minnaert")
 
@@ -77,7 +78,7 @@ def light_vector(kind: str, position, light_matrix, p):
     point: ``normalize(p - q)`` with ``q = (uLightMatrix * vec4(uPointLightLocation, 1)).xyz``.
     """
     m = light_matrix
-    if kind == "directional":  # fenced: computed once, not once per fragment (`difflight.fp32.fence`)
+    if kind == "directional":  # fenced: computed once, not once per fragment (`difflight.xla.fence`)
         return jnp.broadcast_to(fence(normalize(mat_vec(m[:3, :3], p["light_direction"]))), position.shape)
     q = fence(mat_vec(m, jnp.concatenate([p["light_position"], jnp.ones((1,), jnp.float32)]))[:3])
     return normalize(position - q)

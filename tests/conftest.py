@@ -16,7 +16,7 @@ def _drop_compiled_programs():
     """Drop JAX's compiled programs after each test module: a module's programs are rarely the
     next one's shapes. Kept, the suite's few thousand programs held 65,400 memory mappings in
     the end (three per compiled kernel), at Linux's default limit of 65,530, where jaxlib
-    crashes the process (`difflight.fp32.release_near_map_limit`); and 7 GB of memory."""
+    crashes the process (`difflight.xla.release_near_map_limit`); and 7 GB of memory."""
     yield
     import jax
 

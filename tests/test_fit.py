@@ -208,7 +208,7 @@ for line in lines:
 
 def test_first_fit_compiles_each_program_once():
     """A process's first render and fit compile some programs ahead, on a worker thread, while
-    they trace others (`fp32.ahead`): each is compiled once, and the calls that follow find it,
+    they trace others (`xla.ahead`): each is compiled once, and the calls that follow find it,
     none compiled again with the same shapes."""
     r = subprocess.run([sys.executable, "-c", FIRST_FIT], capture_output=True, text=True, timeout=600,
                        env={**os.environ, "JAX_PLATFORMS": "cpu"})

@@ -918,18 +918,18 @@ def test_rasterization_made_once_gives_the_same_fragments(mesh, size):
 
 def test_first_rasterization_near_the_mapping_limit_drops_programs_and_draws_the_same(monkeypatch):
     """A first rasterization of shapes in a process that holds more than half its limit on
-    memory mappings drops JAX's compiled programs first (`difflight.fp32.release_near_map_limit`),
+    memory mappings drops JAX's compiled programs first (`difflight.xla.release_near_map_limit`),
     warns (at the caller's line), and draws the same fragments; a rasterization of shapes seen before does not look."""
     import warnings
 
     import difflight as dl
-    from difflight import fp32, raster
+    from difflight import raster, xla
 
     scene = dl.Scene(mesh=dl.builtin("torus"), size=(72, 56), rotate_deg=(25.0, 40.0, 0.0))
     m, d = scene.mesh.device, scene.device
     clip = raster.clip_positions(m["vertices"], d["mv"], d["projection"])
     a = raster.rasterize(clip, m["faces"], 72, 56)
-    monkeypatch.setattr(fp32, "_map_limit", lambda: 2)
+    monkeypatch.setattr(xla, "_map_limit", lambda: 2)
     raster._SEEN.clear()  # as after 64 other shapes: these count as new
     with pytest.warns(RuntimeWarning, match="memory mappings") as record:
         b = raster.rasterize(clip, m["faces"], 72, 56)
@@ -937,7 +937,7 @@ def test_first_rasterization_near_the_mapping_limit_drops_programs_and_draws_the
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         c = raster.rasterize(clip, m["faces"], 72, 56)  # seen: not looked at
-        monkeypatch.setattr(fp32, "_map_limit", lambda: 0)  # no limit known: never dropped
+        monkeypatch.setattr(xla, "_map_limit", lambda: 0)  # no limit known: never dropped
         raster._SEEN.clear()
         raster.rasterize(clip, m["faces"], 72, 56)
     assert np.asarray(a.mask).mean() > 0.1
