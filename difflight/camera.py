@@ -1,6 +1,6 @@
 """Stage 2: camera and transforms, with glMatrix's semantics.
 
-Conventions (DESIGN.md): eye space is right-handed, the camera at the origin looking down -Z
+Conventions (docs/conventions.md): eye space is right-handed, the camera at the origin looking down -Z
 with +Y up, so the eye vector at an eye-space point p is -p. Matrices are 4x4 row-major NumPy
 arrays acting on column vectors (``M @ v``); the GL reference uploads their transposes, which
 is the column-major layout GL expects. They are computed in float64 and handed to both

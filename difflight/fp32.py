@@ -77,8 +77,7 @@ def plain_active() -> bool:
 
 # The four primitives below round as the driver does. Each is a JAX primitive of its own, bound
 # as one operation and lowered straight to StableHLO: the float32 operation, then `_ir_keep`'s
-# select. (As ``jax.custom_jvp`` functions they traced a sub-function at every call, and a jnp
-# function per call site when lowered: 0.45 s of a process's first fit.) Operands broadcast as
+# select, so that tracing and lowering a stage costs one operation per call. Operands broadcast as
 # in numpy (`_ranked` gives them one rank: JAX's broadcasting batching rule needs that, except
 # for scalars). Their derivatives are plain float32 expressions: the barrier is not needed
 # there, and `fma`'s float64 must not reach a linearized or transposed computation that JAX

@@ -4,7 +4,7 @@ A varying (a per-vertex attribute) is interpolated at each pixel exactly as the 
 it: perspective-correct, ``plane(a/w) * (1 / plane(1/w))``, with llvmpipe's plane set-up and
 float32 rounding (`difflight.raster.plane_coefficients`, `plane_eval`), and through the clipper's arithmetic
 where a triangle was clipped. The interpolation models decide *where* the reflection model
-runs (DESIGN.md, "Interpolation models"):
+runs (docs/conventions.md, "Interpolation models"):
 
 * ``gouraud``: per vertex, with the vertex normal through the normal matrix and the vertex's
   eye-space position; the colour is the varying (interpolated unclamped, clamped on output).
@@ -106,9 +106,8 @@ def _mark(n: int, ids: np.ndarray):
 @jit(static_argnums=2)
 def _visible(prim, mask, n: int):
     """(n,) bool: the primitives that some covered pixel shows. Found on the device while the
-    host lists the covered pixels (sphere 10k at 512x512: 0.37 ms, where the host's count and
-    two gathers took 0.55 ms after the listing), and each fragment's index into them is
-    gathered on the device too (`pixel_setup`)."""
+    host lists the covered pixels, so the host waits for neither; each fragment's index into
+    them is gathered on the device too (`pixel_setup`)."""
     return jnp.zeros(n, bool).at[jnp.where(mask, prim, n).reshape(-1)].set(True, mode="drop")
 
 
@@ -263,8 +262,7 @@ def surface(interp: str, vertices, normals, face_normals, faces, mv, nmat, frags
 def _normalize_pair(a, b):
     """``normalize(a), normalize(b)`` (`difflight.fp32.normalize`, bit for bit) for (N, 3)
     vectors, with both 1 / length computed once per fragment (fenced), not once per component.
-    Fenced by the identity product: held by the loop instead, an 8-bit render of the 10k sphere
-    at 512x512 takes 0.1-0.2 ms longer."""
+    Fenced by the identity product, which its consumers run faster after than after the loop."""
     r = fence(jnp.stack([inv_length(a), inv_length(b)], axis=-1), product=True)
     return scale_unit(a, r[:, 0:1]), scale_unit(b, r[:, 1:2])
 

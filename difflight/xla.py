@@ -24,15 +24,14 @@ from .errors import outside_stacklevel
 
 
 # XLA's CPU backend hands matrix products and reductions to YNNPACK ("ynn" fusions). For the
-# identity products of `fence` and the short reductions here, that library call costs 2-4x
-# XLA's own loops (a (130k, 6) fence: 0.95 ms), so difflight compiles its stages without it.
+# identity products of `fence` and the short reductions of the stages, that library call is
+# slower than XLA's own loops (docs/performance.md), so difflight compiles its stages without it.
 _OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
 # XLA's newer (MLIR) fusion emitters build an MLIR context and rewrite-pattern sets for every
-# fused loop they compile: about twice the compile time of its older loop emitters. Their
-# loops are faster for the depth test and the shading (the older ones cost +3.5 ms on a 10k
-# sphere at 512x512), not for the per-triangle set-up (as fast at 10k, 5-10% faster at 1M),
-# and they save less than their compile time in a program that runs once per scene or per fit;
-# those are compiled ``quick``, with the older ones.
+# fused loop they compile, so they compile slower than its older loop emitters. Their loops run
+# faster for the depth test and the shading, not for the per-triangle set-up, and a program that
+# runs once per scene or per fit saves less than their compile time: those are compiled
+# ``quick``, with the older ones (docs/performance.md has the figures).
 _QUICK = {"xla_cpu_use_fusion_emitters": False}
 
 
@@ -164,10 +163,9 @@ def fence(x, ndim: int = 1, product: bool = False):
     identity matrix instead, a real matrix product, which XLA does not fuse either. It is
     exact, except that it turns -0 into +0 (which no output byte can tell: zeros reach the
     colour only through sums, products, comparisons and the clamp) and that a NaN or an
-    infinity spreads along its row. The product costs about 70 us even for a few values (a
-    call into Eigen), the loop a pass over ``x``; which one the consumers run faster after
-    depends on them (`difflight.interpolate` uses the product for one pair of values per
-    fragment, measured faster there).
+    infinity spreads along its row. The product has a fixed cost (a call into Eigen), the loop
+    a pass over ``x``; which one its consumers run faster after depends on them
+    (`difflight.interpolate` uses the product for one pair of values per fragment).
     """
     if fp32.plain_active() or x.ndim == 0:
         return x
