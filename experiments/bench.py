@@ -6,9 +6,13 @@ Prints one table. Every figure is a median over repeated calls after warm-up (co
 excluded, except where a row says "cold" or "first call"; a cold fit runs in a new process, so
 that it compiles everything it needs); a render's ratio is the median of the per-round
 ratios, difflight's and the driver's calls interleaved. The reference is `difflight.reference` on the EGL
-driver (Mesa llvmpipe on a CPU machine), with the same shaders, read-back included; the ratio
-is difflight's time over the driver's. Timings on a shared machine are noisy; ratios measured
-in the same run are what to compare.
+driver (Mesa llvmpipe on a CPU machine), with the same shaders, drawn as an application draws
+(`reference.prepare`: the buffers and the framebuffer made once; each call sets the uniforms,
+clears, draws and reads back); the ratio is difflight's time over that draw's. `reference.render`,
+which makes and releases them on every call, is a second column ("per call"). Each render row
+first checks that all three give the same bytes. Beside each fit, the prepared draw of the 10k
+torus at 256x256 is timed again: the machine's state at that moment, to read the fit's figures
+against. Timings on a shared machine are noisy; ratios measured in the same run are what to compare.
 """
 
 from __future__ import annotations
@@ -65,23 +69,23 @@ def timed(fn, repeat: int, warmup: int = 1) -> float:
     return statistics.median(seconds(fn) for _ in range(repeat))
 
 
-# A pair of calls cheaper than this gets more rounds than ``--repeat`` (up to `MAX_ROUNDS`), so
-# that each row takes about this long: the cheap rows are the noisiest (the 10k sphere at
-# 512x512 measured 1.79x-2.10x across two runs of 15 rounds).
+# A round of calls cheaper than this gets more rounds than ``--repeat`` (up to `MAX_ROUNDS`), so
+# that each row takes about this long: the cheap rows are the noisiest.
 ROW_SECONDS = 1.0
 MAX_ROUNDS = 61
 
 
-def timed_pair(fn_a, fn_b, repeat: int):
-    """(median seconds of ``fn_a``, of ``fn_b``, median of their per-round ratio a/b, rounds),
-    the calls interleaved after one warm-up each: on a shared machine whose speed drifts, both
-    sides of each ratio see the same moment. At least ``repeat`` rounds, more where a pair is
-    cheap (`ROW_SECONDS`)."""
-    first = seconds(fn_a) + seconds(fn_b)
+def timed_rounds(fns, repeat: int):
+    """([median seconds of each of ``fns``], [median of the per-round ratio fns[0]/fns[i] for each
+    later one], rounds), the calls interleaved after one warm-up each: on a shared machine whose
+    speed drifts, both sides of each ratio see the same moment. At least ``repeat`` rounds, more
+    where a round is cheap (`ROW_SECONDS`)."""
+    first = sum(seconds(fn) for fn in fns)
     n = max(repeat, min(MAX_ROUNDS, int(ROW_SECONDS / max(first, 1e-6))))
-    rounds = [(seconds(fn_a), seconds(fn_b)) for _ in range(n)]
-    return (statistics.median(a for a, _ in rounds), statistics.median(b for _, b in rounds),
-            statistics.median(a / b for a, b in rounds), n)
+    rounds = [[seconds(fn) for fn in fns] for _ in range(n)]
+    medians = [statistics.median(r[i] for r in rounds) for i in range(len(fns))]
+    ratios = [statistics.median(r[0] / r[i] for r in rounds) for i in range(1, len(fns))]
+    return medians, ratios, n
 
 
 def peak_rss_mb() -> float:
@@ -91,6 +95,14 @@ def peak_rss_mb() -> float:
 def scene_of(mesh: dl.Mesh, size: int) -> dl.Scene:
     return dl.Scene(mesh=mesh, size=(size, size), rotate_deg=(25.0, -35.0, 0.0), camera=dl.Camera(eye=(0.0, 0.0, 3.2)),
                     material=dl.Material(model="phong", interp="phong"))
+
+
+def same_bytes(where: str, ours: np.ndarray, **drivers: np.ndarray) -> None:
+    """Stop unless every driver's image is difflight's, byte for byte: a ratio compares equal work."""
+    for name, img in drivers.items():
+        if img.shape != ours.shape or (img != ours).any():
+            differ = int((img != ours).any(-1).sum()) if img.shape == ours.shape else "all"
+            raise AssertionError(f"{where}: {name} differs from difflight in {differ} pixels")
 
 
 def bench_render(rows, quick: bool, repeat: int):
@@ -104,11 +116,18 @@ def bench_render(rows, quick: bool, repeat: int):
                 if count >= 1_000_000 and size < 1024 and quick:
                     continue
                 scene = scene_of(mesh, size)
-                cold = seconds(lambda: dl.render_unorm8(scene))
-                ours, gl, ratio, n = timed_pair(lambda: dl.render_unorm8(scene), lambda: reference.render(scene), repeat)
+                t0 = time.perf_counter()
+                image = dl.render_unorm8(scene)
+                cold = time.perf_counter() - t0
+                with reference.prepare(scene) as draw:
+                    same_bytes(f"{kind} {len(mesh.faces)} triangles {size}x{size}", image, prepared=draw(),
+                               per_call=reference.render(scene))
+                    (ours, gl, per_call), (ratio, ratio_per_call), n = timed_rounds(
+                        [lambda: dl.render_unorm8(scene), draw, lambda: reference.render(scene)], repeat)
                 covered = int(dl.coverage(scene).sum())
                 rows.append({"bench": "render", "mesh": kind, "triangles": int(len(mesh.faces)), "size": f"{size}x{size}",
                              "covered": covered, "difflight_ms": ours * 1e3, "gl_ms": gl * 1e3, "ratio": ratio,
+                             "gl_per_call_ms": per_call * 1e3, "ratio_per_call": ratio_per_call,
                              "rounds": n, "first_call_s": cold, "peak_rss_mb": peak_rss_mb()})
                 print(_fmt_row(rows[-1]), flush=True)
 
@@ -141,15 +160,24 @@ def fit_once(size: int) -> dict:
     return {"cold_s": cold, "warm_s": warm, "steps": r.steps, "success": bool(r.success)}
 
 
-def bench_fit(rows):
+def anchor_ms(repeat: int) -> float:
+    """Median milliseconds of the prepared draw of the 10k torus at 256x256 on the driver."""
+    with reference.prepare(scene_of(mesh_of("torus", 10_000), 256)) as draw:
+        (t,), _, _ = timed_rounds([draw], repeat)
+    return t * 1e3
+
+
+def bench_fit(rows, repeat: int):
     """Cold fits run in a new process each (no persistent compilation cache): in this one, the
-    renders above have compiled the rasterization of these very shapes already."""
+    renders above have compiled the rasterization of these very shapes already. Each row carries
+    ``gl_anchor_ms`` (`anchor_ms`), timed just before its fit."""
     env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
     for size in (128, 256):
+        anchor = anchor_ms(repeat)
         out = subprocess.run([sys.executable, "-m", "experiments.bench", "--fit-once", str(size)], env=env, cwd=ROOT,
                              capture_output=True, text=True, timeout=900, check=True).stdout
         rows.append({"bench": "fit color+shininess (LM)", "size": f"{size}x{size}", "triangles": 10_000,
-                     **json.loads(out.strip().splitlines()[-1])})
+                     **json.loads(out.strip().splitlines()[-1]), "gl_anchor_ms": anchor})
         print(_fmt_row(rows[-1]), flush=True)
 
 
@@ -213,7 +241,7 @@ def main(argv=None) -> int:
     rows: list = []
     bench_render(rows, args.quick, args.repeat)
     bench_grad(rows, args.repeat)
-    bench_fit(rows)
+    bench_fit(rows, args.repeat)
     bench_vmap(rows, args.repeat)
     exps = scaling_exponents(rows)
     if exps:
