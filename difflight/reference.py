@@ -104,7 +104,7 @@ class Draw:
         for obj in reversed(objects or ()):
             obj.release()
 
-    def __enter__(self) -> "Draw":
+    def __enter__(self) -> Draw:
         return self
 
     def __exit__(self, *exc) -> None:
