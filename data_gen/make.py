@@ -284,7 +284,7 @@ def generate(args: argparse.Namespace) -> dict:
     mesh = dl.builtin(args.mesh)
     w, h = args.size
     try:
-        from difflight.raster import check_memory
+        from difflight.memory import check_memory
     except ImportError:
         check_memory = None
     if check_memory is not None:

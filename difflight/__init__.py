@@ -9,11 +9,12 @@ the lecture's pages in a browser (WebGL), which `browser` drives as a second rea
 
 from .camera import look_at, model_matrix, normal_matrix, perspective
 from .errors import InputError
+from .fragments import Fragments
 from .fitting import FITTABLE, SOLVERS, FitResult, fit
 from .image import read_png, to_unorm8, write_png
 from .interpolate import INTERPS, interpolate_attribute
 from .mesh import Mesh, builtin, load_mesh, make_mesh
-from .raster import Fragments, rasterize
+from .raster import rasterize
 from .reflect import MODELS, REFLECTION, blinn, lambert, minnaert, phong, toon
 from .pipeline import PARAM_NAMES, coverage, params_of, rasterize_scene, render, render_rgba, render_unorm8, renderer, shade
 from .scene import Camera, Light, Material, Scene, load_scene, preset, save_scene, scene_to_dict

@@ -203,7 +203,7 @@ def fmuladd(a, b, c):
     compiler contracts the product into the sum just as LLVM does for the driver, at the cost
     of one instruction where `fma` converts to float64 and back; but only where the product
     has no other use, which depends on what XLA makes of the program around it. Used for the
-    per-fragment planes (`difflight.raster.plane_eval`), where it holds in every program
+    per-fragment planes (`difflight.triangles.plane_eval`), where it holds in every program
     difflight compiles: checked bit for bit against a correctly rounded fma by
     ``tests/test_fp32.py``, end to end by the parity matrix, and in a fit's forward-mode
     step and under ``vmap`` by ``tests/test_fit.py``. Not for the ``pow`` polynomials: there,

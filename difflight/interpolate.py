@@ -2,7 +2,7 @@
 
 A varying (a per-vertex attribute) is interpolated at each pixel exactly as the driver does
 it: perspective-correct, ``plane(a/w) * (1 / plane(1/w))``, with llvmpipe's plane set-up and
-float32 rounding (`difflight.raster.plane_coefficients`, `plane_eval`), and through the clipper's arithmetic
+float32 rounding (`difflight.triangles.plane_coefficients`, `plane_eval`), and through the clipper's arithmetic
 where a triangle was clipped. The interpolation models decide *where* the reflection model
 runs (DESIGN.md, "Interpolation models"):
 
@@ -29,7 +29,10 @@ import numpy as np
 
 from .fp32 import inv_length, mat_vec, mul, normalize, scale_unit
 from .xla import fence, jit
-from .raster import ClipRecipe, Fragments, _shape_count, apply_recipe, plane_eval, plane_from_geometry, plane_geometry
+from .clipping import ClipRecipe, apply_recipe
+from .fragments import Fragments
+from .schedule import _shape_count
+from .triangles import plane_eval, plane_from_geometry, plane_geometry
 
 INTERPS = ("gouraud", "phong", "flat")
 
@@ -44,7 +47,7 @@ class PixelSetup(NamedTuple):
     first; prim (N,) the drawn primitive's index in ``vis``; i, j (N,) int32 pixel indices; inv_w (N,) ``1 / plane(1/w)``, shared by every varying. Per visible
     primitive (the Q primitives some fragment shows, of P = T triangles + 7 per clipped
     triangle; Q rounded up like N): vis (Q,) its index among the P; geom (Q, 6) the
-    attribute-independent part of the plane set-up (`difflight.raster.plane_geometry`); oow
+    attribute-independent part of the plane set-up (`difflight.triangles.plane_geometry`); oow
     (Q, 3) the corners' 1/w in the driver's setup order; perm (Q, 3) setup-order corner ->
     primitive corner. recipe and clip_tri: the clipping recipe and the original triangle of
     each clipped slot. Per-primitive work thus follows the visible primitives, not the mesh.

@@ -15,7 +15,7 @@ import jax
 import numpy as np
 
 from . import interpolate as interp_mod
-from . import raster
+from . import clipping, fragments, raster
 from .errors import InputError, outside_stacklevel
 from .xla import ahead, jit
 from .image import finish, finish_unorm8
@@ -43,11 +43,11 @@ class Fixed(NamedTuple):
     background: jax.Array  # (3,) the clear colour
 
 
-def rasterize_scene(scene: Scene, once: bool = False) -> raster.Fragments:
+def rasterize_scene(scene: Scene, once: bool = False) -> fragments.Fragments:
     """Clip and rasterize the scene's mesh: `Fragments` in GL row order. ``once``: see
     `raster.rasterize`."""
     m, d = scene.mesh.device, scene.device
-    clip = raster.clip_positions(m["vertices"], d["mv"], d["projection"])
+    clip = clipping.clip_positions(m["vertices"], d["mv"], d["projection"])
     return raster.rasterize(clip, m["faces"], scene.width, scene.height, once=once)
 
 
@@ -56,7 +56,7 @@ def _surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, fl
     return interp_mod.surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, fl)
 
 
-def _surface_inputs(scene: Scene, frags: raster.Fragments | None, once: bool = False) -> tuple:
+def _surface_inputs(scene: Scene, frags: fragments.Fragments | None, once: bool = False) -> tuple:
     """Rasterize (unless ``frags`` is given; ``once``: see `raster.rasterize`) and list the
     fragments: `interpolate.surface`'s arguments after ``interp``."""
     frags = rasterize_scene(scene, once=once) if frags is None else frags
@@ -71,12 +71,12 @@ def _surface_inputs(scene: Scene, frags: raster.Fragments | None, once: bool = F
             interp_mod.surface_fragments(frags), fl)  # numpy: moved with the call
 
 
-def fixed_of(scene: Scene, frags: raster.Fragments | None = None) -> Fixed:
+def fixed_of(scene: Scene, frags: fragments.Fragments | None = None) -> Fixed:
     """Rasterize once and precompute the per-pixel geometry of the scene's interpolation model."""
     return fixed_ahead(scene, frags)[1]()
 
 
-def fixed_ahead(scene: Scene, frags: raster.Fragments | None = None):
+def fixed_ahead(scene: Scene, frags: fragments.Fragments | None = None):
     """`fixed_of` in two steps: rasterize, and start compiling the per-pixel geometry on
     `xla.ahead`'s worker. Returns the `Fixed`'s shapes and types (to trace, meanwhile, what
     takes it: a fit's solve) and a function that waits for that compile and gives the `Fixed`."""

@@ -135,7 +135,7 @@ def release_near_map_limit() -> bool:
     """Drop JAX's compiled programs (`jax.clear_caches`) where this process holds more than
     `MAPPINGS_SHARE` of its limit on memory mappings, so that a long process never reaches it;
     what it needs again compiles again (or loads from the persistent compilation cache). Warns
-    and returns True when it drops them. `difflight.raster` calls it on each first rasterization
+    and returns True when it drops them. `difflight.schedule` calls it on each first rasterization
     of new shapes, where a compile follows anyway."""
     limit = _map_limit()
     if not limit:

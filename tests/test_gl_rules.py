@@ -104,7 +104,7 @@ def test_edges_through_sample_points(gl, flip_x, flip_y, clockwise):
         p[:, 1] = 32 - p[:, 1]
     faces = [[0, 2, 1]] if clockwise else [[0, 1, 2]]
     ours = assert_same(gl, window_to_clip(p, SIZE), faces, SIZE)
-    # the rule as stated in raster.py: bottom and left edges own their samples, top and right don't
+    # the rule as stated in triangles.py (`TIE_RULE`): bottom and left edges own their samples, top and right don't
     cov = ours >= 0
     bottom_y, left_x = (27 if flip_y else 4), (27 if flip_x else 4)
     assert cov[bottom_y, 14] == (not flip_y), "a horizontal edge owns its samples iff it is a bottom edge"

@@ -1,9 +1,10 @@
-"""Tests of `difflight.raster`: coverage and tie rule, watertightness, clipping, depth, barycentrics.
+"""Tests of the rasterizer (`difflight.raster` and its stages): coverage and tie rule, watertightness,
+clipping, depth, barycentrics.
 
 Every expected pixel set here is computed independently of the implementation: by hand, by an
 exact edge-function model in Python ints (`model_mask`), or by analytic ray casting in float64.
 
-Conventions (see the module docstring of `difflight.raster`): arrays are (H, W) with row 0 the
+Conventions (module docstrings of `difflight.raster`, `difflight.triangles`): arrays are (H, W) with row 0 the
 *bottom* row, so pixel (i, j) = column i, row j from the bottom is ``a[j, i]``, sampled at window
 position (i + 0.5, j + 0.5). Window positions are written here in fixed point, 1/256 pixel, as
 Python ints; `clip_from_fixed` turns them into clip-space positions that land exactly there.
@@ -20,7 +21,10 @@ from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
 from difflight.camera import perspective
-from difflight.raster import TIE_RULE, Fragments, clip_positions, rasterize
+from difflight.clipping import clip_positions
+from difflight.fragments import Fragments
+from difflight.raster import rasterize
+from difflight.triangles import TIE_RULE
 
 ONE = 256  # one pixel in fixed point
 HALF = 128  # a sample centre's offset in fixed point
@@ -852,7 +856,7 @@ def test_speculative_setup_matches_full_setup(monkeypatch):
     """Set-up started before the clip codes are read (as if nothing needed clipping) gives what
     the full set-up gives, also when the guess is wrong: a scene that needs clipping drawn right
     after one of the same size that did not, a culled triangle, and the way back."""
-    from difflight import raster
+    from difflight import schedule
 
     W = H = 32
     proj = perspective(math.radians(60), 1.0, 0.5, 10.0).astype(np.float32)
@@ -872,9 +876,9 @@ def test_speculative_setup_matches_full_setup(monkeypatch):
         return [np.asarray(a) for a in (fr.tri, fr.mask, fr.prim, fr.depth, fr.bary)]
 
     order = ["inside", "near", "near", "inside", "culled", "inside", "wide", "inside", "inside"]
-    monkeypatch.setattr(raster, "_CLIPPED", {})
+    schedule.CACHE.clear()  # nothing remembered of earlier clipping: the first draws speculate
     fast = [draw(name) for name in order]
-    monkeypatch.setattr(raster, "SPECULATE", 0)  # never set up before the codes are read
+    monkeypatch.setattr(schedule, "SPECULATE", 0)  # never set up before the codes are read
     for name, got in zip(order, fast):
         want = draw(name)
         assert all(np.array_equal(g, w) for g, w in zip(got, want)), name
@@ -887,12 +891,12 @@ def test_nothing_to_clip_gives_the_clippers_empty_outputs():
     (the interpolation of clipped vertices) compiles and runs the same either way."""
     import jax
 
-    from difflight import raster
+    from difflight import clipping
 
     with jax.enable_x64(True):
-        want = jax.eval_shape(raster.clip_triangles, jax.ShapeDtypeStruct((0, 3, 4), np.float32),
+        want = jax.eval_shape(clipping.clip_triangles, jax.ShapeDtypeStruct((0, 3, 4), np.float32),
                               jax.ShapeDtypeStruct((0,), np.int32))
-        got = raster._no_clip(np.float32)
+        got = clipping._no_clip(np.float32)
     assert jax.tree.structure(got) == jax.tree.structure(want)
     for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
         assert (g.shape, g.dtype) == (w.shape, w.dtype)
@@ -904,11 +908,11 @@ def test_rasterization_made_once_gives_the_same_fragments(mesh, size):
     differently from the renders' eleven classes, and gives the same fragments: the same
     winners, coverage, primitives, depth and barycentrics."""
     import difflight as dl
-    from difflight import pipeline, raster
+    from difflight import clipping, pipeline, raster
 
     scene = dl.Scene(mesh=dl.builtin(mesh), size=size, rotate_deg=(25.0, 40.0, 0.0), camera=dl.Camera(eye=(0.0, 0.0, 2.6)))
     m, d = scene.mesh.device, scene.device
-    clip = raster.clip_positions(m["vertices"], d["mv"], d["projection"])
+    clip = clipping.clip_positions(m["vertices"], d["mv"], d["projection"])
     a, b = (raster.rasterize(clip, m["faces"], *size, once=once) for once in (False, True))
     for name in ("tri", "mask", "prim", "depth", "bary"):
         np.testing.assert_array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)), err_msg=name)
@@ -923,14 +927,14 @@ def test_first_rasterization_near_the_mapping_limit_drops_programs_and_draws_the
     import warnings
 
     import difflight as dl
-    from difflight import raster, xla
+    from difflight import clipping, raster, schedule, xla
 
     scene = dl.Scene(mesh=dl.builtin("torus"), size=(72, 56), rotate_deg=(25.0, 40.0, 0.0))
     m, d = scene.mesh.device, scene.device
-    clip = raster.clip_positions(m["vertices"], d["mv"], d["projection"])
+    clip = clipping.clip_positions(m["vertices"], d["mv"], d["projection"])
     a = raster.rasterize(clip, m["faces"], 72, 56)
     monkeypatch.setattr(xla, "_map_limit", lambda: 2)
-    raster._SEEN.clear()  # as after 64 other shapes: these count as new
+    schedule.CACHE.clear()  # as after 64 other shapes: these count as new
     with pytest.warns(RuntimeWarning, match="memory mappings") as record:
         b = raster.rasterize(clip, m["faces"], 72, 56)
     assert [w.filename for w in record] == [__file__]  # the caller's line, not difflight's
@@ -938,7 +942,7 @@ def test_first_rasterization_near_the_mapping_limit_drops_programs_and_draws_the
         warnings.simplefilter("error")
         c = raster.rasterize(clip, m["faces"], 72, 56)  # seen: not looked at
         monkeypatch.setattr(xla, "_map_limit", lambda: 0)  # no limit known: never dropped
-        raster._SEEN.clear()
+        schedule.CACHE.clear()
         raster.rasterize(clip, m["faces"], 72, 56)
     assert np.asarray(a.mask).mean() > 0.1
     for f in (b, c):
@@ -952,7 +956,7 @@ def test_depth_test_is_given_each_covered_sample_once(monkeypatch, ntri):
     each once: no sample outside a triangle, and none for the padding that rounds the band
     list up (a padding band names no primitive; drawing the last one's first band again for
     it would give the same image, slower). Counted against each triangle rasterized alone."""
-    from difflight import raster
+    from difflight import schedule
 
     W = H = 64
     rng = np.random.default_rng(ntri)
@@ -962,8 +966,8 @@ def test_depth_test_is_given_each_covered_sample_once(monkeypatch, ntri):
     faces = np.arange(3 * ntri, dtype=np.int32).reshape(ntri, 3)
     alone = sum(int(np.asarray(raster_one(t, W, H).mask).sum()) for t in tris)
     counts = []
-    jobs = raster._jobs
-    monkeypatch.setattr(raster, "_jobs", lambda count, once=False: counts.append(np.array(count)) or jobs(count, once))
+    jobs = schedule._jobs
+    monkeypatch.setattr(schedule, "_jobs", lambda count, once=False: counts.append(np.array(count)) or jobs(count, once))
     rasterize(clip, faces, W, H)
     (count,) = counts
     assert count.sum() == alone > 0

@@ -7,7 +7,7 @@ import sys
 import pytest
 
 import difflight as dl
-from difflight import raster
+from difflight import memory
 
 PROBE = r"""
 import sys, jax.monitoring as mon
@@ -71,7 +71,7 @@ def test_cli_cache_is_pruned_to_its_size_limit(tmp_path, monkeypatch):
 
 
 def test_too_large_for_memory_is_refused_up_front(monkeypatch, tmp_path, capsys):
-    monkeypatch.setattr(raster, "available_bytes", lambda: 1 << 30)  # 1 GiB
+    monkeypatch.setattr(memory, "available_bytes", lambda: 1 << 30)  # 1 GiB
     scene = dl.preset("ex11_02").with_overrides(size=(2048, 2048))
     with pytest.raises(dl.InputError, match="fits in memory"):
         dl.render(scene)
@@ -86,14 +86,14 @@ def test_too_large_for_memory_is_refused_up_front(monkeypatch, tmp_path, capsys)
 
 
 def test_estimate_grows_with_triangles_and_pixels():
-    assert raster.estimate_bytes(2_000_000, 64, 64) > raster.estimate_bytes(1_000_000, 64, 64)
-    assert raster.estimate_bytes(1000, 2048, 2048) > 4 * raster.estimate_bytes(1000, 512, 512) - 4 * raster.BYTES_OVERHEAD
+    assert memory.estimate_bytes(2_000_000, 64, 64) > memory.estimate_bytes(1_000_000, 64, 64)
+    assert memory.estimate_bytes(1000, 2048, 2048) > 4 * memory.estimate_bytes(1000, 512, 512) - 4 * memory.BYTES_OVERHEAD
 
 
 MEMORY_PROBE = r"""
 import sys
 import difflight as dl
-from difflight import raster
+from difflight import memory
 ntri, size = int(sys.argv[1]), int(sys.argv[2])
 scene = dl.Scene(mesh=dl.mesh.torus(major=int(ntri ** 0.5), minor=int(ntri ** 0.5) // 2), size=(size, size),
                  camera=dl.Camera(eye=(0.0, 0.0, 3.2)), material=dl.Material(model="phong", interp="phong"))
@@ -105,7 +105,7 @@ with open("/proc/self/clear_refs", "w") as fh:
     fh.write("5")  # reset the peak (VmHWM) to the current resident size
 before = status("VmRSS:")
 dl.to_unorm8(dl.render(scene))
-print("USED", status("VmHWM:") - before, "ESTIMATE", raster.estimate_bytes(len(scene.mesh.faces), size, size))
+print("USED", status("VmHWM:") - before, "ESTIMATE", memory.estimate_bytes(len(scene.mesh.faces), size, size))
 """
 
 

@@ -1,0 +1,207 @@
+"""Scheduling on the host: the depth test's jobs, their grouping and padding, and what to
+compile ahead.
+
+The coverage stage's work is listed here, on the host, from the set-up's band counts: every
+band of every primitive (`_band_list`), each band's covered samples cut into jobs of at most
+`SINGLE` (`_jobs`), the jobs grouped by their number of samples rounded up to an area class
+(`AREAS`, or `AREAS_ONCE` for a rasterization made once), and each group laid out in steps of
+at most `_CHUNK` samples (`_grids`) for one compiled `fragments._cover`. Every count is padded
+to one of few sizes (`_shape_count`, `_pow2`), so that a turning mesh reuses the compiled
+programs. A first rasterization of new shapes compiles its stages ahead on `xla.ahead`'s
+worker (`_compile_ahead`), and small scenes set up before the clip codes come back
+(`SPECULATE`); what this process remembers for both is `CACHE`. No GL rule is decided here:
+the depth test resolves by a scatter-min, so the fragments do not depend on the grouping, only
+the speed does.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .clipping import _tri_codes
+from .fragments import _SPAN_BITS, _empty, _resolve
+from .triangles import BAND, _prepare, _setup
+from .xla import ahead, release_near_map_limit
+
+_CHUNK = 1 << 20  # samples evaluated at once by one kernel step
+
+
+def _pow2(n: int) -> int:
+    return 1 << max(0, int(n - 1).bit_length())
+
+
+def _pad(ids: np.ndarray, n: int) -> np.ndarray:
+    out = np.full(n, -1, np.int32)
+    out[: len(ids)] = ids
+    return out
+
+
+# Jobs: a band of at most SINGLE samples is one job; a longer one is cut into jobs of SINGLE
+# samples (and one of the rest). Jobs are grouped by their number of samples rounded up to
+# `_area_class`: few kernels to compile, at most 41% padding.
+SINGLE = 128  # the most samples of one job
+
+
+def _shape_count(n: int, least: int = 1) -> int:
+    """``n`` rounded up to a size m 2^k with m in 4..8 (at most 25% padding, few distinct shapes,
+    so few compiled programs), at least ``least``."""
+    k = max(0, n.bit_length() - 3)
+    return max(least, -(-n >> k) << k)
+
+
+def _area_class(n: np.ndarray) -> np.ndarray:
+    """Samples per job, rounded up to 4, 6, 8, 12, 16, ... (3 2^k or 4 2^k): at most 41% padding
+    (about 10% on average), and few compiled kernels."""
+    n = np.maximum(n, 4)
+    k = np.maximum(0, np.ceil(np.log2(n) - 1e-9).astype(np.int64) - 2)
+    return -(-n >> k) << k  # (n > 4: 3 or 4) times 2^k
+
+
+# A job's class by its number of samples (at most SINGLE): the index of its `_area_class`
+AREAS = np.unique(_area_class(np.arange(SINGLE + 1)))
+_CLASS = np.searchsorted(AREAS, _area_class(np.arange(SINGLE + 1))).astype(np.uint8)  # uint8: radix-sorted
+# For a rasterization made once (a fit, a `renderer`): three classes, so at most three depth-test
+# kernels to compile instead of up to eleven, for a little more padding, paid once. The
+# fragments do not depend on the grouping (a scatter-min; tests/test_raster.py compares them).
+AREAS_ONCE = np.array([8, 32, SINGLE])
+_CLASS_ONCE = np.searchsorted(AREAS_ONCE, np.arange(SINGLE + 1)).astype(np.uint8)
+_TABLES = {False: (AREAS, _CLASS), True: (AREAS_ONCE, _CLASS_ONCE)}  # by `rasterize`'s ``once``
+_PAD_K0 = np.float32(1 << 24)  # a padding job's first sample: beyond every band's count
+
+
+def _band_list(nbands: np.ndarray):
+    """(prim (Nb,), first row offset (Nb,)) int32 for every band of every primitive, padded
+    with prim -1 (`fragments._bands` gives padding no samples, so no jobs).
+
+    Band k of every primitive that has one, for k = 0, 1, ...: each pass keeps the primitives
+    with more bands, so the work is the number of bands (np.repeat costs several times more).
+    """
+    nbands = np.asarray(nbands)
+    prims, firsts = [], []
+    live, k = np.flatnonzero(nbands > 0).astype(np.int32), 0
+    while len(live):
+        prims.append(live)
+        firsts.append(np.full(len(live), k * BAND, np.int32))
+        k += 1
+        live = live[nbands[live] > k]
+    prim, first = (np.concatenate(v) if v else np.zeros(0, np.int32) for v in (prims, firsts))
+    n = _shape_count(len(prim), 16)
+    return _pad(prim, n), np.pad(first, (0, n - len(prim))).astype(np.int32)
+
+
+def _jobs(count: np.ndarray, once: bool = False):
+    """[(area, band ids (J,), first samples (J,) float32)]: the bands' jobs, grouped by class.
+
+    count (Nb,) the bands' numbers of samples. ``once``: the classes of `AREAS_ONCE` instead of
+    `AREAS`. Grouping sorts the classes as unsigned bytes, which numpy radix-sorts (faster than
+    signed ones or a comparison sort).
+    """
+    areas, classes = _TABLES[once]
+    count = np.asarray(count)
+    band = np.flatnonzero(count).astype(np.int32)
+    c = np.take(count, band)  # np.take: faster than indexing
+    long = c > SINGLE
+    cut = bool(long.any())
+    cls = np.take(classes, np.minimum(c, SINGLE))
+    k0 = np.zeros(len(band), np.float32)
+    if cut:  # cut: full jobs of SINGLE samples, then the rest
+        lb, lc = band[long], c[long]
+        pieces = -(-lc // SINGLE)
+        rb = np.repeat(lb, pieces)
+        piece = np.arange(len(rb)) - np.repeat(np.cumsum(pieces) - pieces, pieces)
+        rest = np.repeat(lc, pieces) - piece * SINGLE
+        band = np.concatenate([band[~long], rb])
+        k0 = np.concatenate([k0[~long], (piece * SINGLE).astype(np.float32)])
+        cls = np.concatenate([cls[~long], np.take(classes, np.minimum(rest, SINGLE))])
+    srt = np.argsort(cls, kind="stable")
+    band, k0 = np.take(band, srt), (np.take(k0, srt) if cut else k0)  # uncut: all zeros
+    ends = np.searchsorted(np.take(cls, srt), np.arange(1, len(areas) + 1))  # a group ends where the next class starts
+    return [(int(areas[g]), band[ends[g] - n: ends[g]], k0[ends[g] - n: ends[g]])
+            for g, n in enumerate(np.diff(ends, prepend=0)) if n]
+
+
+def _counts(packed) -> np.ndarray:
+    """(Nb,) each band's number of samples, on the host, from `fragments._bands`' packed spans
+    (read back anyway): on the device the sum would be a loop of its own that recomputes every
+    span."""
+    rows = np.asarray(packed) & ((1 << _SPAN_BITS) - 1)
+    count = rows[:, 0].copy()
+    for r in range(1, BAND):  # column adds: numpy's sum along a short axis costs several times more
+        count += rows[:, r]
+    return count
+
+
+def _grids(count: np.ndarray, once: bool = False):
+    """Yield (area, band ids (nchunks, n) int32, first samples (nchunks, n) float32) per group
+    of `_jobs`, as `fragments._cover` takes them: steps of at most `_CHUNK` samples, padded
+    with band -1 from sample `_PAD_K0` (no samples)."""
+    for area, ids, k0 in _jobs(count, once):
+        nchunks = -(-len(ids) * area // _CHUNK)  # steps of at most _CHUNK samples
+        n = _shape_count(-(-len(ids) // nchunks))
+        grid = _pad(ids, n * nchunks).reshape(nchunks, n)
+        starts = np.full(n * nchunks, _PAD_K0, np.float32)
+        starts[: len(ids)] = k0
+        yield area, grid, starts.reshape(nchunks, n)
+
+
+# Up to this many triangles, the set-up is started before the clip codes are read, as if no
+# triangle needed clipping or culling, and redone in full if one did: the device need not wait
+# for the host's round trip. Not where the last rasterization of as many triangles at the
+# same size needed clipping (a scene drawn again mostly needs it again), nor beyond this
+# size, where a wasted set-up would cost far more than the round trip.
+SPECULATE = 200_000
+_KEEP = 64  # the most shapes `CACHE` remembers of each kind before it forgets them all
+
+
+class RasterCache:
+    """What the rasterizer remembers between calls in this process; `clear` forgets it.
+
+    seen: the shapes (vertices, triangles, width, height) whose stages `_compile_ahead` has
+    compiled. clipped: (triangles, width, height) -> whether the last rasterization of such
+    shapes clipped or culled a triangle (`speculates`).
+    """
+
+    def __init__(self):
+        self.seen: set = set()
+        self.clipped: dict = {}
+
+    def clear(self) -> None:
+        self.seen.clear()
+        self.clipped.clear()
+
+
+CACHE = RasterCache()
+
+
+def speculates(ntri: int, width: int, height: int) -> bool:
+    """Whether to set up ``ntri`` triangles at ``width x height`` before the clip codes are read."""
+    return ntri <= SPECULATE and not CACHE.clipped.get((ntri, width, height), False)
+
+
+def note_clipped(ntri: int, width: int, height: int, clipped: bool) -> None:
+    """Remember whether this rasterization clipped or culled a triangle, for `speculates`."""
+    if len(CACHE.clipped) > _KEEP:
+        CACHE.clipped.clear()
+    CACHE.clipped[(ntri, width, height)] = clipped
+
+
+def _compile_ahead(clip, faces, width: int, height: int, speculate: bool) -> None:
+    """On the first rasterization of these shapes: the stages whose shapes the input fixes (the
+    clip codes, the speculative set-up, the cleared buffer, the resolve) are traced here and
+    compiled on `xla.ahead`'s worker, each while the next one traces. Nothing on later ones:
+    looking the traced stages up again would cost time on every call."""
+    key = (len(clip), len(faces), width, height)
+    if key in CACHE.seen:
+        return
+    if len(CACHE.seen) > _KEEP or release_near_map_limit():  # dropped programs: compile them ahead again
+        CACHE.seen.clear()
+    CACHE.seen.add(key)
+    none, ntri = np.zeros(0, np.int32), len(faces)
+    pending = [ahead(_tri_codes, clip, faces)[1]]
+    if speculate:
+        (_, corners, _), compiled = ahead(_prepare, clip, faces, None, none, none, width=width, height=height)
+        pending += [compiled, ahead(_setup, corners, width=width, height=height)[1]]
+    buf, compiled = ahead(_empty, width * height)
+    pending += [compiled, ahead(_resolve, buf, np.zeros(ntri, np.int32), width=width, height=height, ntri=ntri)[1]]
+    for compiled in pending:
+        compiled.result()
