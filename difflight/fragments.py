@@ -12,7 +12,8 @@ independent, so the jobs may run in any grouping. The result, `Fragments`, is pe
 row order (row 0 is the bottom row); its perspective-correct barycentrics
 ``b'_i = (b_i / w_i) / sum_j (b_j / w_j)`` and depth are computed on use only. Nothing here is
 differentiable or needs to be: which triangle covers a pixel is piecewise constant in the
-geometry, and the shading stages differentiate the rest.
+geometry, and the shading stages differentiate the rest. Named for what it makes, GL's
+fragments; ``coverage`` is already a public function (`difflight.coverage`).
 """
 
 from __future__ import annotations

@@ -1,5 +1,4 @@
-"""Scheduling on the host: the depth test's jobs, their grouping and padding, and what to
-compile ahead.
+"""Host-side scheduling: the depth test's jobs, their grouping and padding, what to compile ahead.
 
 The coverage stage's work is listed here, on the host, from the set-up's band counts: every
 band of every primitive (`_band_list`), each band's covered samples cut into jobs of at most
@@ -27,10 +26,12 @@ _CHUNK = 1 << 20  # samples evaluated at once by one kernel step
 
 
 def _pow2(n: int) -> int:
+    """The least power of two >= ``n``, for n >= 1."""
     return 1 << max(0, int(n - 1).bit_length())
 
 
 def _pad(ids: np.ndarray, n: int) -> np.ndarray:
+    """``ids`` as int32, padded with -1 (no primitive, no band) to length ``n``."""
     out = np.full(n, -1, np.int32)
     out[: len(ids)] = ids
     return out
