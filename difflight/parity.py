@@ -1,4 +1,4 @@
-"""Parity with a real GL driver: the metrics of DESIGN.md and the matrix of scenes.
+"""Parity with a real GL driver: the metrics of docs/conventions.md and the matrix of scenes.
 
 Both renderers draw the same `Scene`; the 8-bit images are compared:
 

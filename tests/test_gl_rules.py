@@ -3,8 +3,8 @@
 Each case draws the same triangles with difflight's rasterizer and with the GL reference
 driver (Mesa llvmpipe here) and demands the same pixels: which triangle covers each sample
 (edges through sample points, shared edges, sub-pixel snapping, clipping at the viewport,
-depth ties) and how a colour becomes a byte. DESIGN.md asks for these to be found by
-experiment; these tests keep the experiment.
+depth ties) and how a colour becomes a byte. docs/conventions.md ("Rasterization rules")
+records these rules as found by experiment; these tests keep the experiment.
 """
 
 import numpy as np

@@ -1,4 +1,4 @@
-"""Parity with the real GL driver on the whole matrix of DESIGN.md / issue 3.
+"""Parity with the real GL driver on the whole matrix of docs/parity.md.
 
 5 models x Gouraud, Phong and flat x directional and point light x teapot, torus and sphere,
 each from four cameras (front, oblique, one whose near plane cuts the mesh, grazing light),

@@ -3,7 +3,7 @@
 // Mirrors difflight/reflect.py operation for operation. Every constant of the lecture's
 // shaders is a uniform whose default (set by the host) is the lecture's value.
 //
-// L is the direction in which the light travels (DESIGN.md, departure 1), N the unit normal,
+// L is the direction in which the light travels (docs/conventions.md, departure 1), N the unit normal,
 // V the unit vector to the eye, all in eye space. The host selects a model by defining one of
 // MODEL_LAMBERT, MODEL_PHONG, MODEL_BLINN, MODEL_TOON, MODEL_MINNAERT, and the light by
 // LIGHT_POINT or LIGHT_DIRECTIONAL.
