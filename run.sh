@@ -30,7 +30,7 @@ fi
 stamp=.venv/.difflight-installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   .venv/bin/python -m pip install -q --upgrade pip >/dev/null
-  .venv/bin/python -m pip install -q -e '.[test,gl,plot,browser]'
+  .venv/bin/python -m pip install -q -e '.[test,gl,browser]'
   touch "$stamp"
 fi
 
