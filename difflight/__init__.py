@@ -7,6 +7,13 @@ parameters from images with optimistix; `reference` draws a scene on a real GL d
 the lecture's pages in a browser (WebGL), which `browser` drives as a second real-driver reference.
 """
 
+from importlib import metadata as _metadata
+
+try:
+    __version__ = _metadata.version("difflight")
+except _metadata.PackageNotFoundError:  # a source tree that is not installed
+    __version__ = "0+unknown"
+
 from .camera import look_at, model_matrix, normal_matrix, perspective
 from .errors import InputError
 from .fitting import FITTABLE, SOLVERS, FitResult, fit

@@ -342,7 +342,10 @@ def cmd_view(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
     p = argparse.ArgumentParser(prog="difflight", description="Differentiable, GL-exact lighting models in JAX.")
+    p.add_argument("--version", action="version", version=f"difflight {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("render", help="render a scene to PNG")
     _scene_args(r)

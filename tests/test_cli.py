@@ -8,6 +8,7 @@ Most cases run in-process through ``difflight.cli.main``; a few run the console 
 
 from __future__ import annotations
 
+import importlib.metadata
 import os
 import shutil
 import subprocess
@@ -391,3 +392,46 @@ def test_demo_output_is_a_file(capsys, tmp_path):
     assert rc == 2 and "Traceback" not in err
     assert len(err.strip().splitlines()) == 1 and err.startswith("difflight: error:") and str(f) in err
     assert f.read_text() == "x"
+
+
+# --- the version and the extras ---------------------------------------------------------------
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["--version"])
+    assert exc.value.code == 0
+    assert capsys.readouterr().out == f"difflight {dl.__version__}\n"
+    assert dl.__version__ == importlib.metadata.version("difflight")
+    p = run_script("--version")
+    assert p.returncode == 0 and p.stdout == f"difflight {dl.__version__}\n", p.stderr
+
+
+def run_without(modules, *argv):
+    """The command line in a process of its own where ``modules`` cannot be imported (as without
+    the extra that brings them)."""
+    code = "import sys; sys.modules.update(dict.fromkeys(sys.argv[1].split(), None)); from difflight.cli import main; sys.exit(main(sys.argv[2:]))"
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = {**os.environ, "JAX_PLATFORMS": os.environ.get("JAX_PLATFORMS", "cpu"),
+           "PYTHONPATH": root + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    return subprocess.run([sys.executable, "-c", code, " ".join(modules), *map(str, argv)], capture_output=True, text=True,
+                          env=env, timeout=300)
+
+
+@pytest.mark.parametrize("argv", [["ex11_02", "--size", "32x32"], ["--matrix", "--quick"]], ids=["scene", "matrix"])
+def test_parity_without_the_gl_extra_names_it_and_writes_nothing(tmp_path, argv):
+    out = tmp_path / "pair"
+    p = run_without(["moderngl"], "parity", *argv, *(["--out", out] if "--matrix" not in argv else []))
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("difflight: error:") and "pip install 'difflight[gl]'" in lines[0], p.stderr
+    assert p.stdout == "" and os.listdir(tmp_path) == []
+
+
+def test_parity_browser_without_the_browser_extra_names_it_and_writes_nothing(capsys, monkeypatch, tmp_path):
+    monkeypatch.setitem(sys.modules, "playwright", None)
+    monkeypatch.setitem(sys.modules, "playwright.sync_api", None)
+    out = tmp_path / "pair"
+    rc, stdout, err = run(capsys, "parity", "ex11_02", "--browser", "--size", "32x32", "--out", out)
+    assert_user_error(rc, err, out, "pip install 'difflight[browser]'")
+    assert stdout == ""
