@@ -152,41 +152,60 @@ def load_mesh(path: str | os.PathLike) -> Mesh:
     return make_mesh(np.concatenate(verts), np.concatenate(faces), normals, name=os.path.basename(path))
 
 
+def _check_memory(what: str, ntri: int) -> None:
+    """Refuse up front, with `InputError`, a built-in mesh whose triangles alone would not fit in
+    the memory at hand: the rasterizer's estimate for them (its image-size share left out), which
+    also covers building the mesh."""
+    from . import raster
+
+    need, have = raster.estimate_bytes(ntri, 0, 0), raster.available_bytes()
+    if need > have:
+        raise InputError(f"{what}: expected a mesh that fits in memory: {ntri} triangles need about {need / 2**30:.1f} GiB, "
+                         f"{have / 2**30:.1f} GiB available")
+
+
 def sphere(stacks: int = 32, slices: int = 64, radius: float = 1.0) -> Mesh:
-    """UV sphere, welded at the seam and the poles: 2 * slices * (stacks - 1) triangles."""
+    """UV sphere, welded at the seam and the poles: 2 * slices * (stacks - 1) triangles.
+
+    Faces in this order: per slice j the top cap's and the bottom cap's triangle, then per stack
+    ring i and slice j the quad's two triangles.
+    """
+    _check_memory(f"built-in sphere, stacks = {stacks}, slices = {slices}", 2 * slices * (stacks - 1))
     theta = np.pi * np.arange(1, stacks) / stacks
     phi = 2 * np.pi * np.arange(slices) / slices
     t, p = np.meshgrid(theta, phi, indexing="ij")
     ring = np.stack([np.sin(t) * np.sin(p), np.cos(t), np.sin(t) * np.cos(p)], -1).reshape(-1, 3)
     verts = np.concatenate([[[0.0, 1.0, 0.0]], ring, [[0.0, -1.0, 0.0]]]) * radius
     top, bottom = 0, len(verts) - 1
-    idx = lambda i, j: 1 + i * slices + (j % slices)  # noqa: E731
-    faces = []
-    for j in range(slices):
-        faces.append((top, idx(0, j), idx(0, j + 1)))
-        faces.append((bottom, idx(stacks - 2, j + 1), idx(stacks - 2, j)))
-    for i in range(stacks - 2):
-        for j in range(slices):
-            a, b, c, d = idx(i, j), idx(i, j + 1), idx(i + 1, j), idx(i + 1, j + 1)
-            faces += [(a, c, d), (a, d, b)]
-    return make_mesh(verts, np.array(faces), name="sphere")
+    j = np.arange(slices, dtype=np.int64)
+    jn = (j + 1) % slices
+    first, last = 1, 1 + (stacks - 2) * slices  # the first index of the top ring and of the bottom ring
+    caps = np.stack([np.stack([np.full_like(j, top), first + j, first + jn], -1),
+                     np.stack([np.full_like(j, bottom), last + jn, last + j], -1)], 1)
+    row = 1 + slices * np.arange(stacks - 2, dtype=np.int64)[:, None]
+    a, b, c, d = row + j, row + jn, row + slices + j, row + slices + jn
+    quads = np.stack([np.stack([a, c, d], -1), np.stack([a, d, b], -1)], 2)
+    return make_mesh(verts, np.concatenate([caps.reshape(-1, 3), quads.reshape(-1, 3)]), name="sphere")
 
 
 def torus(major: int = 48, minor: int = 24, R: float = 0.7, r: float = 0.3) -> Mesh:
-    """Torus about the y axis, 2 * major * minor triangles, welded at both seams."""
+    """Torus about the y axis, 2 * major * minor triangles, welded at both seams.
+
+    Faces in this order: per major step i and minor step j the quad's two triangles.
+    """
+    _check_memory(f"built-in torus, major = {major}, minor = {minor}", 2 * major * minor)
     u = 2 * np.pi * np.arange(major) / major
     v = 2 * np.pi * np.arange(minor) / minor
     uu, vv = np.meshgrid(u, v, indexing="ij")
     verts = np.stack(
         [(R + r * np.cos(vv)) * np.cos(uu), r * np.sin(vv), -(R + r * np.cos(vv)) * np.sin(uu)], -1
     ).reshape(-1, 3)
-    idx = lambda i, j: (i % major) * minor + (j % minor)  # noqa: E731
-    faces = []
-    for i in range(major):
-        for j in range(minor):
-            a, b, c, d = idx(i, j), idx(i + 1, j), idx(i, j + 1), idx(i + 1, j + 1)
-            faces += [(a, b, d), (a, d, c)]
-    return make_mesh(verts, np.array(faces), name="torus")
+    i = np.arange(major, dtype=np.int64)[:, None]
+    j = np.arange(minor, dtype=np.int64)
+    a, b = i * minor + j, (i + 1) % major * minor + j
+    c, d = i * minor + (j + 1) % minor, (i + 1) % major * minor + (j + 1) % minor
+    quads = np.stack([np.stack([a, b, d], -1), np.stack([a, d, c], -1)], 2)
+    return make_mesh(verts, quads.reshape(-1, 3), name="torus")
 
 
 @functools.lru_cache(maxsize=None)

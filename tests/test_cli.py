@@ -435,3 +435,12 @@ def test_parity_browser_without_the_browser_extra_names_it_and_writes_nothing(ca
     rc, stdout, err = run(capsys, "parity", "ex11_02", "--browser", "--size", "32x32", "--out", out)
     assert_user_error(rc, err, out, "pip install 'difflight[browser]'")
     assert stdout == ""
+
+
+def test_builtin_mesh_beyond_memory_is_refused_up_front(capsys, tmp_path, out_dir):
+    path = tmp_path / "huge.toml"
+    path.write_text(SCENE.replace("stacks = 8, slices = 16", "stacks = 100000, slices = 100000"))
+    out = out_dir / "out.png"
+    rc, stdout, err = run(capsys, "render", path, "-o", out)
+    assert_user_error(rc, err, out, "built-in sphere", "stacks = 100000, slices = 100000", "fits in memory", "19999800000 triangles")
+    assert stdout == ""

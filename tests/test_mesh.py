@@ -195,6 +195,65 @@ def test_teapot_size_and_placement():
     assert abs(np.abs(m.vertices).max() - 1.0) < 1e-5
 
 
+def loop_sphere_faces(stacks, slices):
+    """The sphere's faces in its documented order, one triangle at a time."""
+    idx = lambda i, j: 1 + i * slices + (j % slices)  # noqa: E731
+    top, bottom, faces = 0, 1 + (stacks - 1) * slices, []
+    for j in range(slices):
+        faces += [(top, idx(0, j), idx(0, j + 1)), (bottom, idx(stacks - 2, j + 1), idx(stacks - 2, j))]
+    for i in range(stacks - 2):
+        for j in range(slices):
+            a, b, c, d = idx(i, j), idx(i, j + 1), idx(i + 1, j), idx(i + 1, j + 1)
+            faces += [(a, c, d), (a, d, b)]
+    return np.array(faces)
+
+
+def loop_torus_faces(major, minor):
+    """The torus' faces in its documented order, one triangle at a time."""
+    idx = lambda i, j: (i % major) * minor + (j % minor)  # noqa: E731
+    faces = []
+    for i in range(major):
+        for j in range(minor):
+            a, b, c, d = idx(i, j), idx(i + 1, j), idx(i, j + 1), idx(i + 1, j + 1)
+            faces += [(a, b, d), (a, d, c)]
+    return np.array(faces)
+
+
+@pytest.mark.parametrize("stacks,slices", [(3, 3), (3, 5), (4, 3), (8, 16), (32, 64)])
+def test_sphere_faces_in_their_documented_order(stacks, slices):
+    m = dl.mesh.sphere(stacks, slices)
+    np.testing.assert_array_equal(m.faces, loop_sphere_faces(stacks, slices))
+    assert len(m.faces) == 2 * slices * (stacks - 1) and len(m.vertices) == 2 + (stacks - 1) * slices
+
+
+@pytest.mark.parametrize("major,minor", [(3, 3), (5, 3), (48, 24)])
+def test_torus_faces_in_their_documented_order(major, minor):
+    m = dl.mesh.torus(major, minor)
+    np.testing.assert_array_equal(m.faces, loop_torus_faces(major, minor))
+    assert len(m.faces) == 2 * major * minor
+
+
+@pytest.mark.parametrize("name,resolution,words", [
+    ("sphere", {"stacks": 100_000, "slices": 100_000}, ["sphere", "stacks = 100000, slices = 100000", "19999800000 triangles"]),
+    ("torus", {"major": 100_000, "minor": 100_000}, ["torus", "major = 100000, minor = 100000", "20000000000 triangles"]),
+])
+def test_builtin_resolution_beyond_memory_is_refused_up_front(name, resolution, words):
+    with pytest.raises(dl.InputError) as exc:
+        dl.builtin(name, **resolution)
+    msg = str(exc.value)
+    assert "\n" not in msg and "expected a mesh that fits in memory" in msg and "GiB available" in msg, msg
+    assert all(w in msg for w in words), msg
+
+
+def test_builtin_resolution_is_checked_against_the_memory_at_hand(monkeypatch):
+    from difflight import raster
+
+    monkeypatch.setattr(raster, "available_bytes", lambda: 1 << 29)
+    with pytest.raises(dl.InputError, match="2000000 triangles need about 1.0 GiB, 0.5 GiB available"):
+        dl.mesh.sphere(stacks=1001, slices=1000)  # 2,000,000 triangles: 0.75 GiB and the overhead
+    assert len(dl.mesh.sphere(stacks=101, slices=100).faces) == 20_000  # a resolution that fits still builds
+
+
 def test_builtin_unknown_name():
     with pytest.raises(dl.InputError, match="kettle"):
         dl.builtin("kettle")
