@@ -58,6 +58,14 @@ def to_unorm8(image) -> np.ndarray:
     return np.array(_unorm8(jnp.asarray(image)))  # a writable copy, as numpy callers expect
 
 
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _first_line(exc: Exception) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
 def write_png(path: str | os.PathLike, image) -> str:
     """Write (H, W, 3|4) uint8 (or float in [0, 1]) as PNG, atomically: no half-written file."""
     import imageio.v3 as iio
@@ -95,10 +103,15 @@ def read_png(path: str | os.PathLike) -> np.ndarray:
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise InputError(f"image {path}: expected an existing image file, got none there")
-    try:
-        arr = np.asarray(iio.imread(path))
-    except Exception as exc:
-        raise InputError(f"image {path}: expected a readable PNG, got an error: {exc}") from None
+    try:  # Pillow, imageio's reader for PNG, alone: no probing of other plugins (and their warnings) on a bad file
+        arr = np.asarray(iio.imread(path, plugin="pillow"))
+    except Exception as exc:  # Pillow raises many kinds
+        with open(path, "rb") as fh:
+            head = fh.read(len(PNG_SIGNATURE))
+        if head != PNG_SIGNATURE:
+            got = "an empty file" if not head else "a file that is not one (it does not start with PNG's signature)"
+            raise InputError(f"image {path}: expected a PNG file, got {got}") from None
+        raise InputError(f"image {path}: expected a readable PNG, got a damaged one: {_first_line(exc)}") from None
     if arr.dtype == np.uint16:
         arr = np.rint(arr.astype(np.float64) / 257.0).astype(np.uint8)
     elif arr.dtype != np.uint8:

@@ -113,6 +113,28 @@ def make_mesh(vertices, faces, normals=None, name: str = "mesh") -> Mesh:
     return Mesh(v32, f32, n, name)
 
 
+def _check_stl(path: str) -> None:
+    """`InputError` unless ``path`` is a whole binary STL (an 80-byte header, the triangle count
+    N as uint32, 50 bytes a triangle) or UTF-8 text starting with ``solid`` (ASCII STL): trimesh
+    reads a broken binary file as text, which for bytes that are not UTF-8 needs a package of its
+    own (charset_normalizer) rather than saying the file is broken."""
+    size = os.path.getsize(path)
+    with open(path, "rb") as fh:
+        head = fh.read(84)
+        count = int.from_bytes(head[80:84], "little") if len(head) == 84 else None
+        if count is not None and size == 84 + 50 * count:
+            return
+        data = head + fh.read()
+    try:
+        if data.decode("utf-8").lstrip().startswith("solid"):
+            return
+    except UnicodeDecodeError:
+        pass
+    binary = f"{84 + 50 * count} bytes for the {count} triangles its header counts" if count is not None else "at least 84 bytes"
+    raise InputError(f"mesh file {path}: expected a valid STL, binary ({binary}) or ASCII text from 'solid', "
+                     f"got {size} bytes that are neither")
+
+
 def load_mesh(path: str | os.PathLike) -> Mesh:
     """Read a mesh file through trimesh, keeping its vertex order and its normals if it has any."""
     import trimesh
@@ -123,6 +145,8 @@ def load_mesh(path: str | os.PathLike) -> Mesh:
     suffix = os.path.splitext(path)[1].lower()
     if suffix not in MESH_SUFFIXES:
         raise InputError(f"mesh file {path}: expected one of {', '.join(MESH_SUFFIXES)}, got {suffix or 'no suffix'}")
+    if suffix == ".stl":
+        _check_stl(path)
     try:
         # Not force="mesh": trimesh then copies each geometry without its cache, which drops the
         # file's own normals. Bake a scene's transforms here instead, normals included.
@@ -144,8 +168,13 @@ def load_mesh(path: str | os.PathLike) -> Mesh:
             offset += len(v)
             if "vertex_normals" in g._cache:  # the file's own normals (trimesh keeps them there)
                 normals.append(np.asarray(g.vertex_normals, np.float64) @ np.linalg.inv(t[:3, :3]))
-    except Exception as exc:  # trimesh raises many kinds for corrupt files
-        raise InputError(f"mesh file {path}: expected a readable {suffix[1:].upper()} mesh, got an error: {exc}") from None
+    except ImportError as exc:  # a package trimesh wants for this file and does not require
+        raise InputError(f"mesh file {path}: expected the Python package {exc.name or exc} that trimesh needs to read it, "
+                         "got none installed") from None
+    except Exception as exc:  # trimesh raises many kinds for corrupt files, some over several lines
+        text = str(exc).strip()
+        raise InputError(f"mesh file {path}: expected a readable {suffix[1:].upper()} mesh, got an error: "
+                         f"{text.splitlines()[0] if text else type(exc).__name__}") from None
     if not parts:
         raise InputError(f"mesh file {path}: expected a mesh with at least one triangle, got no faces")
     normals = np.concatenate(normals) if len(normals) == len(parts) else None

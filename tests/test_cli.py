@@ -292,8 +292,10 @@ def test_scene_with_bad_value(capsys, tmp_path, out_dir):
         ("nan.obj", "v nan 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", ["nan.obj", "finite"]),
         ("points.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\n", ["points.obj", "face"]),
         ("mesh.xyz", "v 0 0 0\n", ["mesh.xyz"]),
+        ("truncated.stl", b"binary STL".ljust(80) + (12).to_bytes(4, "little") + np.random.default_rng(4).bytes(300),
+         ["truncated.stl", "expected a valid STL", "684 bytes for the 12 triangles"]),
     ],
-    ids=["corrupt-obj", "corrupt-ply", "corrupt-glb", "nan-vertices", "no-faces", "unknown-suffix"],
+    ids=["corrupt-obj", "corrupt-ply", "corrupt-glb", "nan-vertices", "no-faces", "unknown-suffix", "truncated-stl"],
 )
 def test_bad_mesh_file(capsys, tmp_path, out_dir, mesh_name, content, names):
     path = write_mesh_scene(tmp_path, mesh_name, content)
@@ -394,7 +396,7 @@ def test_demo_output_is_a_file(capsys, tmp_path):
     assert f.read_text() == "x"
 
 
-# --- the version and the extras ---------------------------------------------------------------
+# --- the version, the extras and the memory ----------------------------------------------------
 
 
 def test_version(capsys):
@@ -444,3 +446,28 @@ def test_builtin_mesh_beyond_memory_is_refused_up_front(capsys, tmp_path, out_di
     rc, stdout, err = run(capsys, "render", path, "-o", out)
     assert_user_error(rc, err, out, "built-in sphere", "stacks = 100000, slices = 100000", "fits in memory", "19999800000 triangles")
     assert stdout == ""
+
+
+# --- bad images ------------------------------------------------------------------------------------
+
+
+def bad_images(tmp_path):
+    png = iio.imwrite("<bytes>", np.zeros((H, W, 4), np.uint8), extension=".png")
+    (tmp_path / "text.png").write_text("not an image\n")
+    (tmp_path / "truncated.png").write_bytes(png[: len(png) // 2])
+    (tmp_path / "empty.png").write_bytes(b"")
+    return [("text.png", "expected a PNG file, got a file that is not one"), ("truncated.png", "expected a readable PNG, got a damaged one"),
+            ("empty.png", "expected a PNG file, got an empty file")]
+
+
+def test_bad_target_image_for_fit_and_landscape(capsys, tmp_path, scene_file, out_dir):
+    images = tmp_path / "images"
+    images.mkdir()
+    for name, words in bad_images(images):
+        target = images / name
+        for argv, out in ((["fit", target, scene_file, "-o", out_dir / "fitted.png"], out_dir / "fitted.png"),
+                          (["landscape", scene_file, "--target", target, "--param", "shininess", "--range", "1:50",
+                            "-o", out_dir / "ls"], out_dir / "ls")):
+            rc, stdout, err = run(capsys, *argv)
+            assert_user_error(rc, err, out, str(target), words)
+            assert stdout == "", stdout

@@ -278,6 +278,57 @@ def test_corrupt_file(tmp_path, suffix):
     assert "expected" in str(exc.value)
 
 
+def binary_stl() -> bytes:
+    return trimesh.exchange.stl.export_stl(trimesh.creation.box())  # 12 triangles: 84 + 12 * 50 bytes
+
+
+@pytest.mark.parametrize("cut", [342, 683, 83, 0])
+def test_truncated_binary_stl_is_not_a_valid_stl(tmp_path, cut):
+    path = tmp_path / "truncated.stl"
+    path.write_bytes(binary_stl()[:cut])
+    with pytest.raises(dl.InputError) as exc:
+        dl.load_mesh(path)
+    msg = str(exc.value)
+    assert "\n" not in msg and str(path) in msg and "expected a valid STL" in msg and f"got {cut} bytes" in msg, msg
+    if cut >= 84:
+        assert "684 bytes for the 12 triangles its header counts" in msg, msg
+
+
+def test_whole_binary_and_ascii_stl_load(tmp_path):
+    box = trimesh.creation.box()
+    (tmp_path / "binary.stl").write_bytes(binary_stl())
+    (tmp_path / "ascii.stl").write_text(trimesh.exchange.stl.export_stl_ascii(box))
+    for name in ("binary.stl", "ascii.stl"):
+        m = dl.load_mesh(tmp_path / name)
+        assert len(m.faces) == 12, name
+        np.testing.assert_allclose(np.sort(m.vertices, axis=0), np.sort(box.vertices[box.faces].reshape(-1, 3), axis=0), atol=1e-6)
+
+
+def test_a_package_trimesh_wants_is_named(tmp_path, monkeypatch):
+    path = write_obj(tmp_path / "tri.obj", [[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])
+
+    def load(*args, **kwargs):
+        raise ModuleNotFoundError("No module named 'charset_normalizer'", name="charset_normalizer")
+
+    monkeypatch.setattr(trimesh, "load", load)
+    with pytest.raises(dl.InputError) as exc:
+        dl.load_mesh(path)
+    msg = str(exc.value)
+    assert "\n" not in msg and str(path) in msg and "charset_normalizer" in msg and "trimesh" in msg, msg
+
+
+def test_corrupt_file_error_is_one_line(tmp_path, monkeypatch):
+    path = write_obj(tmp_path / "tri.obj", [[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])
+
+    def load(*args, **kwargs):
+        raise ValueError("bad record\n  at line 3\n  of the file")
+
+    monkeypatch.setattr(trimesh, "load", load)
+    with pytest.raises(dl.InputError) as exc:
+        dl.load_mesh(path)
+    assert str(exc.value) == f"mesh file {path}: expected a readable OBJ mesh, got an error: bad record"
+
+
 @pytest.mark.parametrize("bad", ["nan", "inf", "-inf"])
 def test_non_finite_vertices(tmp_path, bad):
     path = tmp_path / f"{bad.strip('-')}verts.obj"

@@ -345,6 +345,8 @@ def busy_port():
 def _bad(capsys, tmp_path, busy_port):
     wrong_size = tmp_path / "small.png"
     wrong_size.write_bytes(png_bytes(np.zeros((8, 8, 4), np.uint8)))
+    not_png = tmp_path / "text.png"
+    not_png.write_text("not an image\n")
     return [
         (["--port", "http"], ["--port", "'http'"]),
         (["--port", "70000"], ["--port", "[0, 65535]"]),
@@ -354,6 +356,7 @@ def _bad(capsys, tmp_path, busy_port):
         ([str(tmp_path / "nope.toml")], ["nope.toml", "expected an existing TOML file"]),
         (["--target", str(tmp_path / "none.png")], ["none.png", "expected an existing image"]),
         (["--target", str(wrong_size)], ["small.png", "320x320", "got 8x8"]),
+        (["--target", str(not_png)], ["text.png", "expected a PNG file"]),
         (["--model", "cook"], ["material.model", "'cook'"]),
     ]
 
