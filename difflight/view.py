@@ -22,6 +22,7 @@ import base64
 import itertools
 import json
 import mimetypes
+import signal
 import threading
 import urllib.parse
 from http import HTTPStatus
@@ -213,21 +214,44 @@ def make_server(scene: Scene, port: int = 0, target: bytes | None = None, page: 
         raise InputError(f"--port {port}: expected a free port on {HOST}, got {exc.strerror or exc}") from None
 
 
+class _Stop(Exception):
+    """Raised in the main thread by `serve`'s SIGINT and SIGTERM handlers."""
+
+
+def _stop(signum, frame):
+    raise _Stop(signum)
+
+
 def serve(scene: Scene, port: int = DEFAULT_PORT, target: bytes | None = None, page: str | None = None,
           open_browser: bool = True, query: str = "") -> int:
-    """Serve until Ctrl-C; print the URL on one line. Returns 0."""
+    """Serve until SIGINT (Ctrl-C) or SIGTERM; print the URL on one line, and ``stopped`` on
+    stderr at the end. Returns 0.
+
+    In the main thread, its own handlers for both signals replace what it inherited while it
+    serves: a shell starts a background job with SIGINT ignored, and SIGTERM's default would end
+    the process without closing the server.
+    """
     import sys
     import webbrowser
 
     server = make_server(scene, port, target, page)
     url = server.url + (f"?{query}" if query else "")
-    print(url, flush=True)
-    if open_browser:
-        threading.Thread(target=webbrowser.open, args=(url,), daemon=True).start()
+    previous = {}
     try:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                previous[sig] = signal.signal(sig, _stop)
+        print(url, flush=True)
+        if open_browser:
+            threading.Thread(target=webbrowser.open, args=(url,), daemon=True).start()
         server.serve_forever(poll_interval=0.2)
-    except KeyboardInterrupt:
+    except (_Stop, KeyboardInterrupt):
+        for sig in previous:  # a second signal while stopping changes nothing
+            signal.signal(sig, signal.SIG_IGN)
         print("stopped", file=sys.stderr, flush=True)
     finally:
+        for sig, handler in previous.items():
+            if handler is not None:  # None: a handler set outside Python, which cannot be put back
+                signal.signal(sig, handler)
         server.server_close()
     return 0
