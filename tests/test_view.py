@@ -325,14 +325,17 @@ def test_view_serves_on_localhost_and_exits_0_on_ctrl_c(tmp_path):
             p.kill()
 
 
-def _stopped_by(sig, preexec_fn=None, block=()):
-    """Start ``difflight view`` (``block``: modules made unimportable first), wait for its URL,
-    send ``sig``; (returncode, stderr), failing with every thread's stack if it does not stop."""
+def _stopped_by(sig, sigint_ignored=False, block=()):
+    """Start ``difflight view`` (``block``: modules made unimportable first; ``sigint_ignored``:
+    with SIGINT ignored from the start, as a POSIX shell starts a background job), wait for its
+    URL, send ``sig``; (returncode, stderr), failing with every thread's stack if it does not stop."""
     env = dict(os.environ, PYTHONPATH=os.path.dirname(DOCS) + os.pathsep + os.environ.get("PYTHONPATH", ""),
                PYTHONFAULTHANDLER="1")  # a hang below is reported with every thread's stack (SIGABRT)
     code = "import sys; sys.modules.update(dict.fromkeys(sys.argv[1].split(), None)); from difflight.cli import main; sys.exit(main(sys.argv[2:]))"
-    p = subprocess.Popen([sys.executable, "-c", code, " ".join(block), "view", "--no-browser", "--port", "0", "--preset", "ex11_02"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, preexec_fn=preexec_fn)
+    argv = [sys.executable, "-c", code, " ".join(block), "view", "--no-browser", "--port", "0", "--preset", "ex11_02"]
+    if sigint_ignored:  # the shell's way: the ignored disposition is inherited through exec (no preexec_fn: no fork of this process)
+        argv = ["sh", "-c", "trap '' INT; exec \"$0\" \"$@\"", *argv]
+    p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         url = p.stdout.readline().strip()
         assert url.startswith("http://127.0.0.1:"), (url, p.stderr.read() if p.poll() is not None else "")
@@ -351,15 +354,11 @@ def _stopped_by(sig, preexec_fn=None, block=()):
             p.kill()
 
 
-def _ignore_sigint():
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # as a POSIX shell starts a background job
-
-
-@pytest.mark.parametrize("sig,preexec_fn", [(signal.SIGINT, _ignore_sigint), (signal.SIGTERM, None)],
+@pytest.mark.parametrize("sig,sigint_ignored", [(signal.SIGINT, True), (signal.SIGTERM, False)],
                          ids=["sigint-ignored-at-start", "sigterm"])
-def test_view_stops_cleanly_on_sigint_ignored_at_start_and_on_sigterm(sig, preexec_fn):
+def test_view_stops_cleanly_on_sigint_ignored_at_start_and_on_sigterm(sig, sigint_ignored):
     # without the gl and browser extras: the viewer needs neither
-    rc, err = _stopped_by(sig, preexec_fn, block=("moderngl", "playwright", "playwright.sync_api"))
+    rc, err = _stopped_by(sig, sigint_ignored, block=("moderngl", "playwright", "playwright.sync_api"))
     assert rc == 0, err
     assert "Traceback" not in err and err.strip().splitlines()[-1] == "stopped", err
 
