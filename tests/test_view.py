@@ -18,6 +18,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import urllib.request
 
 import numpy as np
@@ -83,11 +84,11 @@ def test_pages_offer_the_lectures_choices(page):
     page.open("?preset=ex11_02")
     opts = lambda sel: page.page.eval_on_selector_all(f"#{sel} option", "os => os.map(o => o.value)")  # noqa: E731
     assert opts("model") == ["lambert", "phong"] and opts("interp") == ["gouraud", "phong"]
-    assert page.page.evaluate("window.difflight.scene().mesh") == "torus"
+    assert page.page.evaluate("window.difflight.scene().then(s => s.mesh)") == "torus"
     page.open("?preset=ex11_01")
     assert opts("model") == list(dl.MODELS) and opts("interp") == list(dl.INTERPS)
     assert opts("light") == ["directional", "point"]
-    assert page.page.evaluate("window.difflight.scene().mesh") == "teapot"
+    assert page.page.evaluate("window.difflight.scene().then(s => s.mesh)") == "teapot"
     assert page.page.locator("#page-ex11_01").get_attribute("class") == "current"
 
 
@@ -139,6 +140,37 @@ def test_hook_is_top_first_rgba_with_alpha_on_coverage(fresh):
         fresh.page.evaluate("window.difflight.render({model: 'cook-torrance'})")
 
 
+def test_hook_called_at_once_after_load_waits_for_ready(browser):
+    """A call of any hook method made as soon as the page has loaded, before its scene has
+    arrived (here held back by the server), waits for ``ready`` and answers as one made later."""
+    scene = dl.preset("ex11_01")
+    server = view.make_server(scene, 0, page="ex11_01")
+    gate, payload = threading.Event(), server.payload
+    server.payload = lambda which: gate.wait(20) and payload(which)
+    threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.1}, daemon=True).start()
+    context = browser.new_context(viewport={"width": 1100, "height": 760})
+    try:
+        page = context.new_page()
+        errors = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(server.url)  # the script has run; /scene.json waits on the gate
+        assert page.evaluate("typeof window.difflight.render") == "function" and not gate.is_set()
+        threading.Timer(0.5, gate.set).start()
+        b64, doc, state, pixels_b64 = page.evaluate(
+            "Promise.all([window.difflight.render({}), window.difflight.scene(), window.difflight.state(), window.difflight.pixels()])")
+        assert doc["mesh"] == "teapot" and doc["size"] == list(scene.size) and state["model"] == scene.material.model
+        img = br.decode(b64, scene.size)
+        assert (img == br.decode(page.evaluate("window.difflight.render({})"), scene.size)).all()
+        assert (img[..., 3] == 255).sum() > 1000  # the teapot, drawn
+        assert br.decode(pixels_b64, scene.size).shape == img.shape
+        assert errors == []
+    finally:
+        gate.set()
+        context.close()
+        server.shutdown()
+        server.server_close()
+
+
 def test_matrices_are_pythons_and_the_turning_mesh_returns_to_them(fresh):
     u = glsl.uniforms(fresh.scene)
     js = fresh.page.evaluate("window.difflight.jsMatrices(0)")
@@ -149,7 +181,13 @@ def test_matrices_are_pythons_and_the_turning_mesh_returns_to_them(fresh):
         assert (np.asarray(sent[name], np.float32) == np.asarray(value, np.float32).ravel()).all(), name
     still = pixels(fresh)
     fresh.page.check("#turn")
-    fresh.page.wait_for_function("window.difflight.state().angle > 5")
+    turned = """async () => {
+      for (const t0 = performance.now(); performance.now() - t0 < 20000; await new Promise((r) => setTimeout(r, 20))) {
+        if ((await window.difflight.state()).angle > 5) return true;
+      }
+      return false;
+    }"""
+    assert fresh.page.evaluate(turned)
     assert (pixels(fresh) != still).any()
     fresh.page.uncheck("#turn")
     assert (pixels(fresh) == still).all()

@@ -2,9 +2,10 @@
 // sources of difflight.reference (fetched from /shaders.json, never copied here) and the
 // scene, vertex layout and float32 uniforms that Python computes (/scene.json).
 //
-// window.difflight is the test hook (see README, "The lecture's pages in a browser"):
-//   render(params) -> Promise<base64 RGBA, top row first>; pixels(); state(); set(params);
-//   setTarget(url) -> Promise; loss(params?); lossCurve(values?, params?); renderer; ...
+// window.difflight is the test hook (see README, "The lecture's pages in a browser"): its
+// methods wait for its `ready` promise and return Promises: render(params) -> base64 RGBA, top
+// row first; pixels(); state(); set(params); setTarget(url); loss(params?); lossCurve(values?,
+// params?); ... and the properties renderer, ready.
 
 import * as mat4 from "./mat4.js";
 
@@ -442,13 +443,12 @@ async function init() {
 
 // --- the hook ---------------------------------------------------------------------------------
 
-const hook = {
-  renderer: null,
-  version: null,
-  targetLoaded: null,
+// Every method waits for `ready` (WebGL, the shaders and the scene loaded) and returns a
+// Promise, so a call made as soon as the page's script has run works.
+const methods = {
   // Draw the scene with these parameters (missing keys: the scene's) and resolve to the canvas
   // as base64 RGBA, top row first. The controls are left as they are.
-  render: async (params = {}) => {
+  render: (params = {}) => {
     const p = complete(params);
     draw(p, p.angle || 0);
     return toBase64(readTop());
@@ -456,7 +456,7 @@ const hook = {
   pixels: () => toBase64(readTop()),
   state: () => structuredClone({ ...state, angle }),
   // Set the controls (missing keys: left as they are) and redraw.
-  set: async (params) => {
+  set: (params) => {
     state = complete(params, state);
     if ("ambient" in params) ambientTouched = true;
     showControls();
@@ -479,10 +479,19 @@ const hook = {
     return c;
   },
   curve: () => curve && structuredClone(curve),
-  curveGrid: CURVE_GRID.slice(),
   jsMatrices: (deg) => jsMatrices(deg || 0),
   compileAll: () => Object.keys(shaders).map((key) => { const [m, i, l] = key.split("/"); program(m, i, l); return key; }),
   reload: (query) => loadScene(query || ""),
 };
+const hook = {
+  renderer: null,  // set once WebGL is up
+  version: null,
+  targetLoaded: null,
+  curveGrid: CURVE_GRID.slice(),
+  ready: null,
+};
+for (const [name, method] of Object.entries(methods)) {
+  hook[name] = async (...args) => { await hook.ready; return method(...args); };
+}
 window.difflight = hook;
 hook.ready = init().catch((err) => { console.error(`difflight view: ${err.message}`); throw err; });
