@@ -130,7 +130,8 @@ def _check_stl(path: str) -> None:
             return
     except UnicodeDecodeError:
         pass
-    binary = f"{84 + 50 * count} bytes for the {count} triangles its header counts" if count is not None else "at least 84 bytes"
+    binary = ("at least 84 bytes" if count is None
+              else f"{84 + 50 * count} bytes for the {count} triangles its header counts")
     raise InputError(f"mesh file {path}: expected a valid STL, binary ({binary}) or ASCII text from 'solid', "
                      f"got {size} bytes that are neither")
 
@@ -169,8 +170,8 @@ def load_mesh(path: str | os.PathLike) -> Mesh:
             if "vertex_normals" in g._cache:  # the file's own normals (trimesh keeps them there)
                 normals.append(np.asarray(g.vertex_normals, np.float64) @ np.linalg.inv(t[:3, :3]))
     except ImportError as exc:  # a package trimesh wants for this file and does not require
-        raise InputError(f"mesh file {path}: expected the Python package {exc.name or exc} that trimesh needs to read it, "
-                         "got none installed") from None
+        raise InputError(f"mesh file {path}: expected the Python package {exc.name or exc} that trimesh needs "
+                         "to read it, got none installed") from None
     except Exception as exc:  # trimesh raises many kinds for corrupt files, some over several lines
         text = str(exc).strip()
         raise InputError(f"mesh file {path}: expected a readable {suffix[1:].upper()} mesh, got an error: "
@@ -189,8 +190,8 @@ def _check_memory(what: str, ntri: int) -> None:
 
     need, have = raster.estimate_bytes(ntri, 0, 0), raster.available_bytes()
     if need > have:
-        raise InputError(f"{what}: expected a mesh that fits in memory: {ntri} triangles need about {need / 2**30:.1f} GiB, "
-                         f"{have / 2**30:.1f} GiB available")
+        raise InputError(f"{what}: expected a mesh that fits in memory: {ntri} triangles need about "
+                         f"{need / 2**30:.1f} GiB, {have / 2**30:.1f} GiB available")
 
 
 def sphere(stacks: int = 32, slices: int = 64, radius: float = 1.0) -> Mesh:

@@ -412,12 +412,13 @@ def test_version(capsys):
 def run_without(modules, *argv):
     """The command line in a process of its own where ``modules`` cannot be imported (as without
     the extra that brings them)."""
-    code = "import sys; sys.modules.update(dict.fromkeys(sys.argv[1].split(), None)); from difflight.cli import main; sys.exit(main(sys.argv[2:]))"
+    code = ("import sys; sys.modules.update(dict.fromkeys(sys.argv[1].split(), None)); "
+            "from difflight.cli import main; sys.exit(main(sys.argv[2:]))")
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     env = {**os.environ, "JAX_PLATFORMS": os.environ.get("JAX_PLATFORMS", "cpu"),
            "PYTHONPATH": root + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    return subprocess.run([sys.executable, "-c", code, " ".join(modules), *map(str, argv)], capture_output=True, text=True,
-                          env=env, timeout=300)
+    return subprocess.run([sys.executable, "-c", code, " ".join(modules), *map(str, argv)], capture_output=True,
+                          text=True, env=env, timeout=300)
 
 
 @pytest.mark.parametrize("argv", [["ex11_02", "--size", "32x32"], ["--matrix", "--quick"]], ids=["scene", "matrix"])
@@ -426,7 +427,8 @@ def test_parity_without_the_gl_extra_names_it_and_writes_nothing(tmp_path, argv)
     p = run_without(["moderngl"], "parity", *argv, *(["--out", out] if "--matrix" not in argv else []))
     assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
     lines = p.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("difflight: error:") and "pip install 'difflight[gl]'" in lines[0], p.stderr
+    assert len(lines) == 1 and lines[0].startswith("difflight: error:"), p.stderr
+    assert "pip install 'difflight[gl]'" in lines[0], p.stderr
     assert p.stdout == "" and os.listdir(tmp_path) == []
 
 
@@ -444,7 +446,8 @@ def test_builtin_mesh_beyond_memory_is_refused_up_front(capsys, tmp_path, out_di
     path.write_text(SCENE.replace("stacks = 8, slices = 16", "stacks = 100000, slices = 100000"))
     out = out_dir / "out.png"
     rc, stdout, err = run(capsys, "render", path, "-o", out)
-    assert_user_error(rc, err, out, "built-in sphere", "stacks = 100000, slices = 100000", "fits in memory", "19999800000 triangles")
+    assert_user_error(rc, err, out, "built-in sphere", "stacks = 100000, slices = 100000", "fits in memory",
+                      "19999800000 triangles")
     assert stdout == ""
 
 
@@ -456,7 +459,8 @@ def bad_images(tmp_path):
     (tmp_path / "text.png").write_text("not an image\n")
     (tmp_path / "truncated.png").write_bytes(png[: len(png) // 2])
     (tmp_path / "empty.png").write_bytes(b"")
-    return [("text.png", "expected a PNG file, got a file that is not one"), ("truncated.png", "expected a readable PNG, got a damaged one"),
+    return [("text.png", "expected a PNG file, got a file that is not one"),
+            ("truncated.png", "expected a readable PNG, got a damaged one"),
             ("empty.png", "expected a PNG file, got an empty file")]
 
 

@@ -234,8 +234,10 @@ def test_torus_faces_in_their_documented_order(major, minor):
 
 
 @pytest.mark.parametrize("name,resolution,words", [
-    ("sphere", {"stacks": 100_000, "slices": 100_000}, ["sphere", "stacks = 100000, slices = 100000", "19999800000 triangles"]),
-    ("torus", {"major": 100_000, "minor": 100_000}, ["torus", "major = 100000, minor = 100000", "20000000000 triangles"]),
+    ("sphere", {"stacks": 100_000, "slices": 100_000},
+     ["sphere", "stacks = 100000, slices = 100000", "19999800000 triangles"]),
+    ("torus", {"major": 100_000, "minor": 100_000},
+     ["torus", "major = 100000, minor = 100000", "20000000000 triangles"]),
 ])
 def test_builtin_resolution_beyond_memory_is_refused_up_front(name, resolution, words):
     with pytest.raises(dl.InputError) as exc:
@@ -301,7 +303,8 @@ def test_whole_binary_and_ascii_stl_load(tmp_path):
     for name in ("binary.stl", "ascii.stl"):
         m = dl.load_mesh(tmp_path / name)
         assert len(m.faces) == 12, name
-        np.testing.assert_allclose(np.sort(m.vertices, axis=0), np.sort(box.vertices[box.faces].reshape(-1, 3), axis=0), atol=1e-6)
+        corners = box.vertices[box.faces].reshape(-1, 3)  # STL keeps each triangle's corners
+        np.testing.assert_allclose(np.sort(m.vertices, axis=0), np.sort(corners, axis=0), atol=1e-6)
 
 
 def test_a_package_trimesh_wants_is_named(tmp_path, monkeypatch):

@@ -156,8 +156,9 @@ def test_hook_called_at_once_after_load_waits_for_ready(browser):
         page.goto(server.url)  # the script has run; /scene.json waits on the gate
         assert page.evaluate("typeof window.difflight.render") == "function" and not gate.is_set()
         threading.Timer(0.5, gate.set).start()
+        hook = "window.difflight"
         b64, doc, state, pixels_b64 = page.evaluate(
-            "Promise.all([window.difflight.render({}), window.difflight.scene(), window.difflight.state(), window.difflight.pixels()])")
+            f"Promise.all([{hook}.render({{}}), {hook}.scene(), {hook}.state(), {hook}.pixels()])")
         assert doc["mesh"] == "teapot" and doc["size"] == list(scene.size) and state["model"] == scene.material.model
         img = br.decode(b64, scene.size)
         assert (img == br.decode(page.evaluate("window.difflight.render({})"), scene.size)).all()
@@ -369,9 +370,10 @@ def _stopped_by(sig, sigint_ignored=False, block=()):
     URL, send ``sig``; (returncode, stderr), failing with every thread's stack if it does not stop."""
     env = dict(os.environ, PYTHONPATH=os.path.dirname(DOCS) + os.pathsep + os.environ.get("PYTHONPATH", ""),
                PYTHONFAULTHANDLER="1")  # a hang below is reported with every thread's stack (SIGABRT)
-    code = "import sys; sys.modules.update(dict.fromkeys(sys.argv[1].split(), None)); from difflight.cli import main; sys.exit(main(sys.argv[2:]))"
+    code = ("import sys; sys.modules.update(dict.fromkeys(sys.argv[1].split(), None)); "
+            "from difflight.cli import main; sys.exit(main(sys.argv[2:]))")
     argv = [sys.executable, "-c", code, " ".join(block), "view", "--no-browser", "--port", "0", "--preset", "ex11_02"]
-    if sigint_ignored:  # the shell's way: the ignored disposition is inherited through exec (no preexec_fn: no fork of this process)
+    if sigint_ignored:  # the shell's way, inherited through exec (a preexec_fn would fork this multithreaded process)
         argv = ["sh", "-c", "trap '' INT; exec \"$0\" \"$@\"", *argv]
     p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
