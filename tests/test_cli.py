@@ -8,6 +8,7 @@ Most cases run in-process through ``difflight.cli.main``; a few run the console 
 
 from __future__ import annotations
 
+import importlib.metadata
 import os
 import shutil
 import subprocess
@@ -291,8 +292,10 @@ def test_scene_with_bad_value(capsys, tmp_path, out_dir):
         ("nan.obj", "v nan 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", ["nan.obj", "finite"]),
         ("points.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\n", ["points.obj", "face"]),
         ("mesh.xyz", "v 0 0 0\n", ["mesh.xyz"]),
+        ("truncated.stl", b"binary STL".ljust(80) + (12).to_bytes(4, "little") + np.random.default_rng(4).bytes(300),
+         ["truncated.stl", "expected a valid STL", "684 bytes for the 12 triangles"]),
     ],
-    ids=["corrupt-obj", "corrupt-ply", "corrupt-glb", "nan-vertices", "no-faces", "unknown-suffix"],
+    ids=["corrupt-obj", "corrupt-ply", "corrupt-glb", "nan-vertices", "no-faces", "unknown-suffix", "truncated-stl"],
 )
 def test_bad_mesh_file(capsys, tmp_path, out_dir, mesh_name, content, names):
     path = write_mesh_scene(tmp_path, mesh_name, content)
@@ -391,3 +394,84 @@ def test_demo_output_is_a_file(capsys, tmp_path):
     assert rc == 2 and "Traceback" not in err
     assert len(err.strip().splitlines()) == 1 and err.startswith("difflight: error:") and str(f) in err
     assert f.read_text() == "x"
+
+
+# --- the version, the extras and the memory ----------------------------------------------------
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["--version"])
+    assert exc.value.code == 0
+    assert capsys.readouterr().out == f"difflight {dl.__version__}\n"
+    assert dl.__version__ == importlib.metadata.version("difflight")
+    p = run_script("--version")
+    assert p.returncode == 0 and p.stdout == f"difflight {dl.__version__}\n", p.stderr
+
+
+def run_without(modules, *argv):
+    """The command line in a process of its own where ``modules`` cannot be imported (as without
+    the extra that brings them)."""
+    code = ("import sys; sys.modules.update(dict.fromkeys(sys.argv[1].split(), None)); "
+            "from difflight.cli import main; sys.exit(main(sys.argv[2:]))")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = {**os.environ, "JAX_PLATFORMS": os.environ.get("JAX_PLATFORMS", "cpu"),
+           "PYTHONPATH": root + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    return subprocess.run([sys.executable, "-c", code, " ".join(modules), *map(str, argv)], capture_output=True,
+                          text=True, env=env, timeout=300)
+
+
+@pytest.mark.parametrize("argv", [["ex11_02", "--size", "32x32"], ["--matrix", "--quick"]], ids=["scene", "matrix"])
+def test_parity_without_the_gl_extra_names_it_and_writes_nothing(tmp_path, argv):
+    out = tmp_path / "pair"
+    p = run_without(["moderngl"], "parity", *argv, *(["--out", out] if "--matrix" not in argv else []))
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("difflight: error:"), p.stderr
+    assert "pip install 'difflight[gl]'" in lines[0], p.stderr
+    assert p.stdout == "" and os.listdir(tmp_path) == []
+
+
+def test_parity_browser_without_the_browser_extra_names_it_and_writes_nothing(capsys, monkeypatch, tmp_path):
+    monkeypatch.setitem(sys.modules, "playwright", None)
+    monkeypatch.setitem(sys.modules, "playwright.sync_api", None)
+    out = tmp_path / "pair"
+    rc, stdout, err = run(capsys, "parity", "ex11_02", "--browser", "--size", "32x32", "--out", out)
+    assert_user_error(rc, err, out, "pip install 'difflight[browser]'")
+    assert stdout == ""
+
+
+def test_builtin_mesh_beyond_memory_is_refused_up_front(capsys, tmp_path, out_dir):
+    path = tmp_path / "huge.toml"
+    path.write_text(SCENE.replace("stacks = 8, slices = 16", "stacks = 100000, slices = 100000"))
+    out = out_dir / "out.png"
+    rc, stdout, err = run(capsys, "render", path, "-o", out)
+    assert_user_error(rc, err, out, "built-in sphere", "stacks = 100000, slices = 100000", "fits in memory",
+                      "19999800000 triangles")
+    assert stdout == ""
+
+
+# --- bad images ------------------------------------------------------------------------------------
+
+
+def bad_images(tmp_path):
+    png = iio.imwrite("<bytes>", np.zeros((H, W, 4), np.uint8), extension=".png")
+    (tmp_path / "text.png").write_text("not an image\n")
+    (tmp_path / "truncated.png").write_bytes(png[: len(png) // 2])
+    (tmp_path / "empty.png").write_bytes(b"")
+    return [("text.png", "expected a PNG file, got a file that is not one"),
+            ("truncated.png", "expected a readable PNG, got a damaged one"),
+            ("empty.png", "expected a PNG file, got an empty file")]
+
+
+def test_bad_target_image_for_fit_and_landscape(capsys, tmp_path, scene_file, out_dir):
+    images = tmp_path / "images"
+    images.mkdir()
+    for name, words in bad_images(images):
+        target = images / name
+        for argv, out in ((["fit", target, scene_file, "-o", out_dir / "fitted.png"], out_dir / "fitted.png"),
+                          (["landscape", scene_file, "--target", target, "--param", "shininess", "--range", "1:50",
+                            "-o", out_dir / "ls"], out_dir / "ls")):
+            rc, stdout, err = run(capsys, *argv)
+            assert_user_error(rc, err, out, str(target), words)
+            assert stdout == "", stdout

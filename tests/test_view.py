@@ -18,6 +18,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import urllib.request
 
 import numpy as np
@@ -83,11 +84,11 @@ def test_pages_offer_the_lectures_choices(page):
     page.open("?preset=ex11_02")
     opts = lambda sel: page.page.eval_on_selector_all(f"#{sel} option", "os => os.map(o => o.value)")  # noqa: E731
     assert opts("model") == ["lambert", "phong"] and opts("interp") == ["gouraud", "phong"]
-    assert page.page.evaluate("window.difflight.scene().mesh") == "torus"
+    assert page.page.evaluate("window.difflight.scene().then(s => s.mesh)") == "torus"
     page.open("?preset=ex11_01")
     assert opts("model") == list(dl.MODELS) and opts("interp") == list(dl.INTERPS)
     assert opts("light") == ["directional", "point"]
-    assert page.page.evaluate("window.difflight.scene().mesh") == "teapot"
+    assert page.page.evaluate("window.difflight.scene().then(s => s.mesh)") == "teapot"
     assert page.page.locator("#page-ex11_01").get_attribute("class") == "current"
 
 
@@ -139,6 +140,38 @@ def test_hook_is_top_first_rgba_with_alpha_on_coverage(fresh):
         fresh.page.evaluate("window.difflight.render({model: 'cook-torrance'})")
 
 
+def test_hook_called_at_once_after_load_waits_for_ready(browser):
+    """A call of any hook method made as soon as the page has loaded, before its scene has
+    arrived (here held back by the server), waits for ``ready`` and answers as one made later."""
+    scene = dl.preset("ex11_01")
+    server = view.make_server(scene, 0, page="ex11_01")
+    gate, payload = threading.Event(), server.payload
+    server.payload = lambda which: gate.wait(20) and payload(which)
+    threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.1}, daemon=True).start()
+    context = browser.new_context(viewport={"width": 1100, "height": 760})
+    try:
+        page = context.new_page()
+        errors = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(server.url)  # the script has run; /scene.json waits on the gate
+        assert page.evaluate("typeof window.difflight.render") == "function" and not gate.is_set()
+        threading.Timer(0.5, gate.set).start()
+        hook = "window.difflight"
+        b64, doc, state, pixels_b64 = page.evaluate(
+            f"Promise.all([{hook}.render({{}}), {hook}.scene(), {hook}.state(), {hook}.pixels()])")
+        assert doc["mesh"] == "teapot" and doc["size"] == list(scene.size) and state["model"] == scene.material.model
+        img = br.decode(b64, scene.size)
+        assert (img == br.decode(page.evaluate("window.difflight.render({})"), scene.size)).all()
+        assert (img[..., 3] == 255).sum() > 1000  # the teapot, drawn
+        assert br.decode(pixels_b64, scene.size).shape == img.shape
+        assert errors == []
+    finally:
+        gate.set()
+        context.close()
+        server.shutdown()
+        server.server_close()
+
+
 def test_matrices_are_pythons_and_the_turning_mesh_returns_to_them(fresh):
     u = glsl.uniforms(fresh.scene)
     js = fresh.page.evaluate("window.difflight.jsMatrices(0)")
@@ -149,7 +182,13 @@ def test_matrices_are_pythons_and_the_turning_mesh_returns_to_them(fresh):
         assert (np.asarray(sent[name], np.float32) == np.asarray(value, np.float32).ravel()).all(), name
     still = pixels(fresh)
     fresh.page.check("#turn")
-    fresh.page.wait_for_function("window.difflight.state().angle > 5")
+    turned = """async () => {
+      for (const t0 = performance.now(); performance.now() - t0 < 20000; await new Promise((r) => setTimeout(r, 20))) {
+        if ((await window.difflight.state()).angle > 5) return true;
+      }
+      return false;
+    }"""
+    assert fresh.page.evaluate(turned)
     assert (pixels(fresh) != still).any()
     fresh.page.uncheck("#turn")
     assert (pixels(fresh) == still).all()
@@ -325,6 +364,45 @@ def test_view_serves_on_localhost_and_exits_0_on_ctrl_c(tmp_path):
             p.kill()
 
 
+def _stopped_by(sig, sigint_ignored=False, block=()):
+    """Start ``difflight view`` (``block``: modules made unimportable first; ``sigint_ignored``:
+    with SIGINT ignored from the start, as a POSIX shell starts a background job), wait for its
+    URL, send ``sig``; (returncode, stderr), failing with every thread's stack if it does not stop."""
+    env = dict(os.environ, PYTHONPATH=os.path.dirname(DOCS) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+               PYTHONFAULTHANDLER="1")  # a hang below is reported with every thread's stack (SIGABRT)
+    code = ("import sys; sys.modules.update(dict.fromkeys(sys.argv[1].split(), None)); "
+            "from difflight.cli import main; sys.exit(main(sys.argv[2:]))")
+    argv = [sys.executable, "-c", code, " ".join(block), "view", "--no-browser", "--port", "0", "--preset", "ex11_02"]
+    if sigint_ignored:  # the shell's way, inherited through exec (a preexec_fn would fork this multithreaded process)
+        argv = ["sh", "-c", "trap '' INT; exec \"$0\" \"$@\"", *argv]
+    p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        url = p.stdout.readline().strip()
+        assert url.startswith("http://127.0.0.1:"), (url, p.stderr.read() if p.poll() is not None else "")
+        assert json.loads(urllib.request.urlopen(url + "scene.json").read())["page"] == "ex11_02"
+        p.send_signal(sig)
+        try:
+            out, err = p.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            p.send_signal(signal.SIGABRT)
+            out, err = p.communicate(timeout=20)
+            pytest.fail(f"difflight view did not stop within 20 s of {sig.name}; its threads:\n{err}")
+        assert out == "", out
+        return p.returncode, err
+    finally:
+        if p.poll() is None:
+            p.kill()
+
+
+@pytest.mark.parametrize("sig,sigint_ignored", [(signal.SIGINT, True), (signal.SIGTERM, False)],
+                         ids=["sigint-ignored-at-start", "sigterm"])
+def test_view_stops_cleanly_on_sigint_ignored_at_start_and_on_sigterm(sig, sigint_ignored):
+    # without the gl and browser extras: the viewer needs neither
+    rc, err = _stopped_by(sig, sigint_ignored, block=("moderngl", "playwright", "playwright.sync_api"))
+    assert rc == 0, err
+    assert "Traceback" not in err and err.strip().splitlines()[-1] == "stopped", err
+
+
 def test_server_binds_127_0_0_1_only():
     s = view.make_server(dl.preset("ex11_01"), 0)
     try:
@@ -345,6 +423,8 @@ def busy_port():
 def _bad(capsys, tmp_path, busy_port):
     wrong_size = tmp_path / "small.png"
     wrong_size.write_bytes(png_bytes(np.zeros((8, 8, 4), np.uint8)))
+    not_png = tmp_path / "text.png"
+    not_png.write_text("not an image\n")
     return [
         (["--port", "http"], ["--port", "'http'"]),
         (["--port", "70000"], ["--port", "[0, 65535]"]),
@@ -354,6 +434,7 @@ def _bad(capsys, tmp_path, busy_port):
         ([str(tmp_path / "nope.toml")], ["nope.toml", "expected an existing TOML file"]),
         (["--target", str(tmp_path / "none.png")], ["none.png", "expected an existing image"]),
         (["--target", str(wrong_size)], ["small.png", "320x320", "got 8x8"]),
+        (["--target", str(not_png)], ["text.png", "expected a PNG file"]),
         (["--model", "cook"], ["material.model", "'cook'"]),
     ]
 
