@@ -96,7 +96,7 @@ def grid(lo: float, hi: float, steps: int, log: bool) -> np.ndarray:
 
 def write_outputs(out_dir: str, params: list[str], values: np.ndarray, loss: np.ndarray, grad: np.ndarray,
                   true=None, log: bool = False) -> list[str]:
-    """landscape.csv and landscape.png (matplotlib, the ``plot`` extra)."""
+    """landscape.csv and landscape.png (matplotlib)."""
     os.makedirs(out_dir, exist_ok=True)
     csv_path = os.path.join(out_dir, "landscape.csv")
     with open(csv_path + ".tmp", "w", newline="") as fh:

@@ -21,6 +21,7 @@ from importlib import resources
 import jax
 import numpy as np
 
+from . import memory
 from .errors import InputError
 
 BUILTINS = ("teapot", "torus", "sphere")
@@ -186,9 +187,7 @@ def _check_memory(what: str, ntri: int) -> None:
     """Refuse up front, with `InputError`, a built-in mesh whose triangles alone would not fit in
     the memory at hand: the rasterizer's estimate for them (its image-size share left out), which
     also covers building the mesh."""
-    from . import raster
-
-    need, have = raster.estimate_bytes(ntri, 0, 0), raster.available_bytes()
+    need, have = memory.estimate_bytes(ntri, 0, 0), memory.available_bytes()
     if need > have:
         raise InputError(f"{what}: expected a mesh that fits in memory: {ntri} triangles need about "
                          f"{need / 2**30:.1f} GiB, {have / 2**30:.1f} GiB available")

@@ -248,9 +248,9 @@ def test_builtin_resolution_beyond_memory_is_refused_up_front(name, resolution, 
 
 
 def test_builtin_resolution_is_checked_against_the_memory_at_hand(monkeypatch):
-    from difflight import raster
+    from difflight import memory
 
-    monkeypatch.setattr(raster, "available_bytes", lambda: 1 << 29)
+    monkeypatch.setattr(memory, "available_bytes", lambda: 1 << 29)
     with pytest.raises(dl.InputError, match="2000000 triangles need about 1.0 GiB, 0.5 GiB available"):
         dl.mesh.sphere(stacks=1001, slices=1000)  # 2,000,000 triangles: 0.75 GiB and the overhead
     assert len(dl.mesh.sphere(stacks=101, slices=100).faces) == 20_000  # a resolution that fits still builds
