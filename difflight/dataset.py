@@ -11,7 +11,6 @@ lists every host's devices and the same code shards over all of them.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import time
@@ -23,10 +22,11 @@ import optimistix as optx
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .errors import InputError
-from .fitting import _check_names, _target_and_mask, _to_u, solve_batch
+from .fitting import Problem, solve_batch, solver_of, target_and_mask
 from .image import read_png
+from .parameters import check_fit_names, to_unconstrained, with_defaults
 from .pipeline import fixed_of, params_of
-from .scene import Material, load_scene
+from .scene import load_scene
 
 DEFAULT_FIT = {"lambert": ["color"], "phong": ["color", "shininess"], "blinn": ["color", "shininess"],
                "toon": ["color"], "minnaert": ["color", "k"]}
@@ -49,14 +49,7 @@ def _load_manifest(root: str) -> dict:
 
 def _start(scene, names):
     """The sample's scene with the fitted parameters at the lecture's defaults."""
-    d = Material(model=scene.material.model, interp=scene.material.interp)
-    kw = {n: getattr(d, n) for n in names if n in ("color", "ambient", "shininess", "k", "toon_levels")}
-    s = scene.with_overrides(**kw)
-    if "light_direction" in names:
-        s = dataclasses.replace(s, light=dataclasses.replace(s.light, direction=(2.0, -1.0, -1.0)))
-    if "light_position" in names:
-        s = dataclasses.replace(s, light=dataclasses.replace(s.light, position=(2.0, 2.0, 2.0)))
-    return s
+    return with_defaults(scene, names)
 
 
 def _group_key(scene, names):
@@ -79,7 +72,7 @@ def fit_dataset(root: str, fit: list[str] | None = None, solver: str = "lm", max
     groups: dict = {}
     for entry in doc["samples"]:
         true = load_scene(os.path.join(root, entry["scene"]))
-        names = _check_names(true, fit or DEFAULT_FIT[true.material.model])
+        names = check_fit_names(true, fit or DEFAULT_FIT[true.material.model])
         groups.setdefault(_group_key(true, names), []).append((entry, true, names))
     mesh = Mesh(np.array(devices), ("batch",))
     shard = NamedSharding(mesh, PartitionSpec("batch"))
@@ -89,15 +82,15 @@ def fit_dataset(root: str, fit: list[str] | None = None, solver: str = "lm", max
         starts = [_start(t, names) for t in trues]
         first = starts[0]
         fixed = fixed_of(first)
-        cfg = (first.material.model, first.material.interp, first.light.kind)
+        cfg = first.shading
         bases, tgts, masks, u0s = [], [], [], []
         for e, s in zip(entries, starts):
-            tf, m = _target_and_mask(s, read_png(os.path.join(root, e[target])), None)
+            tf, m = target_and_mask(s, read_png(os.path.join(root, e[target])), None)
             base = params_of(s)
             bases.append(base)
             tgts.append(tf)
             masks.append(m.astype(np.float32))
-            u0s.append({n: _to_u(n, base[n]) for n in names})
+            u0s.append({n: to_unconstrained(n, base[n]) for n in names})
         n = len(entries)
         pad = (-n) % len(devices)  # the batch axis must split evenly over the devices
         idx = list(range(n)) + [n - 1] * pad
@@ -105,8 +98,9 @@ def fit_dataset(root: str, fit: list[str] | None = None, solver: str = "lm", max
         def stack(items):
             return jax.tree_util.tree_map(lambda *xs: jax.device_put(jnp.stack([xs[i] for i in idx]), shard), *items)
 
-        natural, result, steps, rss = solve_batch(cfg, tuple(names), solver, max_steps, rtol, atol, fixed,
-                                                stack(bases), stack(tgts), stack(masks), stack(u0s))
+        problem = Problem(cfg, tuple(names), solver_of(solver, rtol, atol), max_steps, fixed, stack(bases), stack(tgts),
+                          stack(masks))
+        natural, result, steps, rss = solve_batch(problem, stack(u0s))
         ok = result == optx.RESULTS.successful
         if jax.process_count() > 1:  # several hosts: gather every host's shards (untested here: one host)
             from jax.experimental import multihost_utils

@@ -1,12 +1,14 @@
 """Fitting: recover material and light parameters from an image, with optimistix.
 
 Geometry and camera are fixed in a fit, so the scene is rasterized once (`render.fixed_of`),
-outside the solve; each solver step only re-shades. The whole solve is one compiled function,
-cached by shape, so a second fit of the same shapes does not compile again.
+outside the solve; each solver step only re-shades. The whole solve is one compiled function of
+one `Problem`, cached by its shapes and static fields, so a second fit of the same shapes does
+not compile again.
 
-Bounds are kept by reparametrization: colours, ambient, k and toon levels through a sigmoid
-(in (0, 1)), shininess through exp (> 0), a light direction as a unit vector (``u / |u|``, with
-a residual ``|u|^2 - 1`` that pins the free scale), a light position free.
+Bounds are kept by reparametrization (`difflight.parameters`): colours, ambient, k and toon
+levels through a sigmoid (in (0, 1)), shininess through exp (> 0), a light direction as a unit
+vector (``u / |u|``, with a residual ``|u|^2 - 1`` that pins the free scale), a light position
+free.
 
 Standard errors come from the Gauss-Newton covariance at the solution,
 ``s^2 (J^T J)^+`` with ``J`` the Jacobian of the residuals in the natural parameters and
@@ -19,6 +21,7 @@ import dataclasses
 import functools
 import time
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import lineax as lx
@@ -26,89 +29,127 @@ import numpy as np
 import optimistix as optx
 
 from .errors import InputError
-from .xla import ahead, jit
 from .image import read_png
+from .parameters import BOUNDS, FITTABLE, check_fit_names, from_unconstrained, to_unconstrained, used_parameters
 from .pipeline import Fixed, fixed_ahead, params_of, shade
-from .scene import Scene
+from .scene import Scene, ShadingConfig
+from .xla import ahead, jit
 
-FITTABLE = ("color", "ambient", "shininess", "k", "toon_levels", "light_direction", "light_position")
-BOUNDS = {
-    "color": "unit", "ambient": "unit", "k": "unit", "toon_levels": "unit",
-    "shininess": "positive", "light_direction": "direction", "light_position": "free",
-}
-USES = {
-    "lambert": {"color", "ambient"},
-    "phong": {"color", "ambient", "shininess"},
-    "blinn": {"color", "ambient", "shininess"},
-    "toon": {"color", "ambient", "toon_levels"},
-    "minnaert": {"color", "ambient", "k"},
-}
 SOLVERS = ("lm", "gauss-newton", "dogleg", "bfgs")
-_EPS = 1e-4
 
 
-def used_parameters(scene: Scene) -> set[str]:
-    """The fittable parameters the scene's model and light use."""
-    light = "light_direction" if scene.light.kind == "directional" else "light_position"
-    return USES[scene.material.model] | {light}
+def _static_key(leaf):
+    """A hashable stand-in for one leaf of a solver: an array by its bytes, anything else itself
+    where hashable, by identity where not."""
+    if isinstance(leaf, (jax.Array, np.ndarray)):
+        a = np.asarray(leaf)
+        return ("array", a.shape, a.dtype.str, a.tobytes())
+    try:
+        hash(leaf)
+    except TypeError:
+        return ("id", id(leaf))
+    return leaf
 
 
-def _to_u(name, x):
-    kind = BOUNDS[name]
-    if kind == "unit":
-        x = jnp.clip(x, _EPS, 1 - _EPS)
-        return jnp.log(x) - jnp.log1p(-x)
-    if kind == "positive":
-        return jnp.log(jnp.maximum(x, _EPS))
-    if kind == "direction":
-        return x / jnp.linalg.norm(x)
-    return x
+class Solver:
+    """An optimistix solver held as a static value of a `Problem`: equal (and of equal hash) to
+    another holding an equal configuration, so that equal solvers share one compiled solve.
+    (An optimistix solver is not hashable itself where it holds an array, as
+    ``optx.GaussNewton``'s step size.)
+
+    solver: an ``optx.AbstractLeastSquaresSolver`` or ``optx.AbstractMinimiser`` instance.
+    """
+
+    __slots__ = ("optx", "_key", "_hash")
+
+    def __init__(self, solver):
+        self.optx = solver
+        leaves, treedef = jax.tree.flatten(solver)
+        self._key = (treedef, tuple(_static_key(x) for x in leaves))
+        self._hash = hash(self._key)
+
+    @property
+    def minimiser(self) -> bool:
+        """Whether it minimises a scalar loss (BFGS ...) rather than a sum of squares."""
+        return isinstance(self.optx, optx.AbstractMinimiser)
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, Solver) and self._key == other._key
+
+    def __hash__(self) -> int:
+        return self._hash
+
+    def __repr__(self) -> str:
+        return f"Solver({self.optx!r})"
 
 
-def _from_u(name, u):
-    kind = BOUNDS[name]
-    if kind == "unit":
-        return jax.nn.sigmoid(u)
-    if kind == "positive":
-        return jnp.exp(u)
-    if kind == "direction":
-        n2 = jnp.sum(u * u)
-        ok = n2 > 0
-        return jnp.where(ok, u * jax.lax.rsqrt(jnp.where(ok, n2, 1.0)), u)
-    return u
-
-
-def _solver(name: str, rtol: float, atol: float):
+@functools.cache
+def _named(name: str, rtol: float, atol: float) -> Solver:
     # Gauss-Newton and Dogleg solve the (rectangular, possibly rank-deficient) normal step by
     # least squares; LM's damping makes its own QR solve well posed.
     lsq = lx.AutoLinearSolver(well_posed=False)
     if name == "lm":
-        return optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+        return Solver(optx.LevenbergMarquardt(rtol=rtol, atol=atol))
     if name == "gauss-newton":
-        return optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=lsq)
+        return Solver(optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=lsq))
     if name == "dogleg":
-        return optx.Dogleg(rtol=rtol, atol=atol, linear_solver=lsq)
-    return optx.BFGS(rtol=rtol, atol=atol)
+        return Solver(optx.Dogleg(rtol=rtol, atol=atol, linear_solver=lsq))
+    return Solver(optx.BFGS(rtol=rtol, atol=atol))
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1))
-def _value_and_jacobian(cfg, names, fixed, base, target, mask, theta):
+def solver_of(solver, rtol: float = 1e-4, atol: float = 1e-6) -> Solver:
+    """The `Solver` for `fit`'s ``solver``: a name of `SOLVERS` (made with ``rtol`` and
+    ``atol``), or an optimistix least-squares solver or minimiser instance (which brings its own
+    tolerances; ``rtol`` and ``atol`` are then unused). Raises `InputError` for anything else."""
+    if isinstance(solver, str) and solver in SOLVERS:
+        return _named(solver, float(rtol), float(atol))
+    if isinstance(solver, (optx.AbstractLeastSquaresSolver, optx.AbstractMinimiser)):
+        return Solver(solver)
+    raise InputError(f"solver: expected one of {', '.join(SOLVERS)} or an optimistix least-squares solver or "
+                     f"minimiser instance, got {solver!r}")
+
+
+class Problem(eqx.Module):
+    """One fit problem, the argument of the compiled solve: static fields (part of what a compiled
+    solve is cached by) and arrays (its inputs).
+
+    config: the shading (`Scene.shading`). names: the fitted parameters, checked
+    (`difflight.parameters.check_fit_names`). solver: a `Solver` (`solver_of`). max_steps: the
+    solver's step limit. fixed: the geometry and view (`difflight.pipeline.fixed_of`). base: every
+    parameter the shading reads, a dict as `difflight.params_of` returns; the fitted ones are
+    replaced by the solve's. target: (H, W, 3) float32 in [0, 1], top row first. mask: (H, W)
+    float32, 1 where a pixel is fitted and 0 elsewhere (`target_to_device`). For `solve_batch`,
+    base, target and mask carry a leading batch axis.
+    """
+
+    config: ShadingConfig = eqx.field(static=True)
+    names: tuple[str, ...] = eqx.field(static=True)
+    solver: Solver = eqx.field(static=True)
+    max_steps: int = eqx.field(static=True)
+    fixed: Fixed
+    base: dict
+    target: jax.Array
+    mask: jax.Array
+
+
+@jax.jit
+def _value_and_jacobian(problem: Problem, theta):
     """The image residuals at the natural parameters ``theta`` (a dict), their Jacobian by
     forward mode (a dict: (n_residuals, size) per name) and the image, in one shading and one
-    batched tangent pass. (One (n, p) matrix instead of the dict would cost more than the pass:
-    XLA fuses the concatenation into it.) A ``jax.jit`` of its own, inside the solve: optimistix
-    traces the residuals twice (for their shapes, then for the step), and JAX traces this once."""
+    batched tangent pass. A dict, not one (n, p) matrix: XLA would fuse the concatenation into
+    the pass. A ``jax.jit`` of its own, inside the solve: optimistix traces the residuals twice
+    (for their shapes, then for the step), and JAX traces this once."""
 
     def image_residual(theta):
-        img = shade(*cfg, fixed, {**base, **theta})
-        r = ((img - target) * mask[..., None]).reshape(-1)
+        img = shade(problem.config, problem.fixed, {**problem.base, **theta})
+        r = ((img - problem.target) * problem.mask[..., None]).reshape(-1)
         return r, (r, img)
 
     jac, (r, img) = jax.jacfwd(image_residual, has_aux=True)(theta)
-    return r, {n: jac[n].reshape(r.shape[0], -1) for n in names}, img
+    return r, {n: jac[n].reshape(r.shape[0], -1) for n in problem.names}, img
 
 
-def _residual_fn(cfg, names, fixed: Fixed, base, target, mask):
+def _residual_fn(problem: Problem):
     """``u -> (residuals, (sum of squares, Jacobian, image))`` in the unconstrained parameters
     ``u``, for optimistix (``has_aux``): the auxiliary output is that of the image residuals, the
     Jacobian in the natural parameters (`_value_and_jacobian`).
@@ -120,12 +161,13 @@ def _residual_fn(cfg, names, fixed: Fixed, base, target, mask):
     transposed shading would each be one more copy of the shading in the compiled solve (which
     is what a process's first fit spends most of its time compiling).
     """
+    names = problem.names
 
     def natural(u):
-        return {n: _from_u(n, u[n]) for n in names}
+        return {n: from_unconstrained(n, u[n]) for n in names}
 
     def summary(theta):
-        r, jac, img = _value_and_jacobian(cfg, names, fixed, base, target, mask, theta)
+        r, jac, img = _value_and_jacobian(problem, theta)
         return r, (jnp.sum(r * r), jac, img)
 
     @jax.custom_jvp
@@ -150,29 +192,29 @@ def _residual_fn(cfg, names, fixed: Fixed, base, target, mask):
     return residual
 
 
-def _solve_one(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask, u0):
-    """One solve: the fitted natural values, optimistix's result, the steps, and the image
-    residuals' sum of squares, their Jacobian and the image at the solution (`_residual_fn`)."""
+def _solve_one(problem: Problem, u0):
+    """One solve from the unconstrained ``u0``: the fitted natural values, optimistix's result,
+    the steps, and the image residuals' sum of squares, their Jacobian and the image at the
+    solution (`_residual_fn`)."""
     # An explicit (empty) abstract mesh: JAX keys its trace cache on that context, and inside
     # optimistix the residuals are traced both with none set (for their shape) and with the
-    # empty one (in the linearization), which would trace the shading twice (0.07 s of a
-    # process's first fit).
+    # empty one (in the linearization), which would trace the shading twice.
     with jax.sharding.use_abstract_mesh(jax.sharding.AbstractMesh((), ())):
-        return _solve_in_context(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask, u0)
+        return _solve_in_context(problem, u0)
 
 
-def _solve_in_context(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask, u0):
-    residual = _residual_fn(cfg, names, fixed, base, target, mask)
-    s = _solver(solver, rtol, atol)
-    if solver == "bfgs":
+def _solve_in_context(problem: Problem, u0):
+    residual = _residual_fn(problem)
+    solver = problem.solver
+    if solver.minimiser:
         def loss(u, a):  # the mean keeps BFGS's first (identity-Hessian) step small
             r, aux = residual(u)
             return 0.5 * jnp.mean(r ** 2), aux
 
-        sol = optx.minimise(loss, s, u0, has_aux=True, max_steps=max_steps, throw=False)
+        sol = optx.minimise(loss, solver.optx, u0, has_aux=True, max_steps=problem.max_steps, throw=False)
     else:
-        sol = optx.least_squares(residual, s, u0, has_aux=True, max_steps=max_steps, throw=False)
-    natural = {n: _from_u(n, sol.value[n]) for n in names}
+        sol = optx.least_squares(residual, solver.optx, u0, has_aux=True, max_steps=problem.max_steps, throw=False)
+    natural = {n: from_unconstrained(n, sol.value[n]) for n in problem.names}
     # optimistix's ``sol.aux`` is that of the accepted point before the last; its solvers keep
     # the last one's in their state (checked by tests/test_fit.py). Without that state, evaluate
     # it again (one more copy of the shading to compile).
@@ -182,35 +224,35 @@ def _solve_in_context(cfg, names, solver, max_steps, rtol, atol, fixed, base, ta
     return natural, sol.result, sol.stats["num_steps"], aux
 
 
-@jit(static_argnums=(0, 1, 2, 3, 4, 5), quick=True)
-def _solve(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask, init):
-    """One fit from the natural initial values ``init``: the fitted values, optimistix's result,
-    whether it succeeded, the steps, and at the solution the sum of squares of the image
-    residuals, their Jacobian (for the standard errors) and the image. One compiled function,
-    where each of these as an operation of its own would be one more program to compile on a
-    process's first fit; `difflight.xla.jit`, without YNNPACK (whose reductions cost this solve
-    2x) and ``quick``: XLA's older loop emitters compile it 0.3 s faster and run its steps about
-    1.5 ms slower at 256x256 (a fit of 13 steps: 0.063 -> 0.086 s), which a process's first fit,
-    the one a ``difflight fit`` makes, gains by."""
-    u0 = {n: _to_u(n, v) for n, v in init.items()}
-    natural, result, steps, (rss, jac, image) = _solve_one(cfg, names, solver, max_steps, rtol, atol, fixed, base,
-                                                           target, mask, u0)
+@jit(quick=True)
+def _solve(problem: Problem, init):
+    """One fit from the natural initial values ``init`` (a dict over ``problem.names``): the
+    fitted values, optimistix's result, whether it succeeded, the steps, and at the solution the
+    sum of squares of the image residuals, their Jacobian (for the standard errors) and the
+    image. One compiled function, where each of these as an operation of its own would be one
+    more program to compile on a process's first fit. `difflight.xla.jit` (without YNNPACK,
+    whose reductions slow this solve) and ``quick``: XLA's older loop emitters save a process's
+    first fit (the one ``difflight fit`` makes) more compile time than they add run time."""
+    u0 = {n: to_unconstrained(n, v) for n, v in init.items()}
+    natural, result, steps, (rss, jac, image) = _solve_one(problem, u0)
     return natural, result, result == optx.RESULTS.successful, steps, rss, jac, image
 
 
-@jit(static_argnums=(0, 1, 2, 3, 4, 5))
-def solve_batch(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask, u0):
-    """`_solve_one` vmapped over (base, target, mask, u0): one compiled solve for many targets
-    that share the geometry (``fixed``), with each fit's sum of squares of its image residuals.
-    Sharded inputs give a sharded (data-parallel) solve. Compiled without YNNPACK (24 fits at
-    128x128 in 6 groups: 2.1 -> 0.78 s warm), not ``quick`` (3.5 s less to compile, but 30%
-    longer to run: a large dataset runs longer than it compiles)."""
+@jit
+def solve_batch(problem: Problem, u0):
+    """`_solve_one` vmapped over a batch: ``problem.base``, ``problem.target``, ``problem.mask``
+    and the unconstrained initial values ``u0`` (a dict over ``problem.names``,
+    `difflight.parameters.to_unconstrained`) each carry a leading batch axis; the geometry
+    (``problem.fixed``) is shared. Returns the fitted natural values, optimistix's results, the
+    steps and each fit's sum of squares of its image residuals, each with the batch axis.
+    Sharded inputs give a sharded (data-parallel) solve. Not ``quick``: a dataset's solve runs
+    longer than it compiles, and the newer loop emitters run it faster."""
     def one(base, target, mask, u0):
-        natural, result, steps, (rss, _, _) = _solve_one(cfg, names, solver, max_steps, rtol, atol, fixed, base, target,
-                                                      mask, u0)
+        natural, result, steps, (rss, _, _) = _solve_one(
+            dataclasses.replace(problem, base=base, target=target, mask=mask), u0)
         return natural, result, steps, rss
 
-    return jax.vmap(one)(base, target, mask, u0)
+    return jax.vmap(one)(problem.base, problem.target, problem.mask, u0)
 
 
 def _standard_errors(names, natural, jtj, rss, n_obs) -> dict:
@@ -256,7 +298,7 @@ class FitResult:
     initial: the values the fit started from. stderr: per-parameter standard errors (same
     shapes). loss: mean squared error per masked channel, in [0, 1] units. steps: solver steps
     (of the best start). success and message: optimistix's verdict. seconds: wall time.
-    image: the fitted render, (H, W, 3) float32, top row first.
+    image: the fitted render, (H, W, 3) float32, top row first. starts: how many starts ran.
     """
 
     params: dict
@@ -271,6 +313,7 @@ class FitResult:
     starts: int = 1
 
     def to_json(self) -> dict:
+        """The result as JSON-ready values (what ``difflight fit --json`` writes), without the image."""
         conv = lambda v: np.asarray(v).tolist()  # noqa: E731
         return {
             "params": {k: conv(v) for k, v in self.params.items()},
@@ -281,7 +324,15 @@ class FitResult:
         }
 
 
-def _target_and_mask(scene: Scene, target, mask):
+def target_and_mask(scene: Scene, target, mask=None) -> tuple[np.ndarray, np.ndarray]:
+    """A fit's target and mask, checked against the scene: ((H, W, 3) float32 in [0, 1],
+    (H, W) bool), top row first, at the scene's size.
+
+    target: an (H, W, 3) or (H, W, 4) image, uint8, uint16 or float in [0, 1], or (H, W) grey,
+    or a PNG path; an RGBA one fits only where alpha > 0. mask: None, or (H, W) bool (nonzero:
+    fitted), combined with the alpha. Raises `InputError` for a wrong shape, dtype, a NaN or an
+    empty mask.
+    """
     if isinstance(target, str):
         target = read_png(target)
     t = np.asarray(target)
@@ -316,25 +367,11 @@ def _target_and_mask(scene: Scene, target, mask):
     return tf, m
 
 
-def _to_device(tf, m):
-    """`_target_and_mask`'s target and mask as float32 device arrays: contiguous from the host,
-    since a strided view or a conversion (``jnp.asarray``) would be a program to compile."""
-    return jax.device_put(np.ascontiguousarray(tf)), jax.device_put(m.astype(np.float32))
-
-
-def _check_names(scene: Scene, fit_names) -> tuple[str, ...]:
-    names = tuple(dict.fromkeys(fit_names))
-    if not names:
-        raise InputError("fit: expected at least one parameter to fit, got none")
-    for n in names:
-        if n not in FITTABLE:
-            raise InputError(f"fit: expected parameters among {', '.join(FITTABLE)}, got {n!r}")
-    used = used_parameters(scene)
-    for n in names:
-        if n not in used:
-            raise InputError(f"fit: {n} is not used by the {scene.material.model} model with a {scene.light.kind} light; "
-                             f"expected one of {', '.join(sorted(used))}")
-    return names
+def target_to_device(target: np.ndarray, mask: np.ndarray) -> tuple[jax.Array, jax.Array]:
+    """`target_and_mask`'s target ((H, W, 3) float32) and mask ((H, W) bool) as float32 device
+    arrays: contiguous from the host, since a strided view or a conversion (``jnp.asarray``)
+    would be a program to compile."""
+    return jax.device_put(np.ascontiguousarray(target)), jax.device_put(mask.astype(np.float32))
 
 
 def _spread(name, x0, rng):
@@ -350,34 +387,46 @@ def _spread(name, x0, rng):
     return (np.asarray(x0) + rng.normal(scale=max(1.0, float(np.linalg.norm(x0))) * 0.5, size=shape)).astype(np.float32)
 
 
-def fit(scene: Scene, target, fit=("color", "shininess"), solver: str = "lm", mask=None, starts: int = 1,
+def fit(scene: Scene, target, fit=("color", "shininess"), solver="lm", mask=None, starts: int = 1,
         max_steps: int = 256, rtol: float = 1e-4, atol: float = 1e-6, seed: int = 0, progress: bool = True) -> FitResult:
     """Fit material and light parameters of ``scene`` to ``target``.
 
-    target: (H, W, 3) uint8 or float image in [0, 1] (or a PNG path); an RGBA one uses alpha > 0
-    as the mask. fit: names among `FITTABLE`; the rest stays as the scene gives it, and the
-    scene's values are the initial values. solver: ``lm`` (Levenberg-Marquardt, the default),
-    ``gauss-newton``, ``dogleg`` or ``bfgs``. mask: (H, W) bool, the pixels to fit.
-    starts > 1: a multi-start from spread initial values (the first start is the scene's
-    values), keeping the lowest loss.
+    scene: a `Scene`; its geometry, camera and the parameters not fitted stay as they are, and
+        its values of the fitted ones are the initial values.
+    target: (H, W, 3) uint8, uint16 or float image in [0, 1] at the scene's size, top row first,
+        or (H, W) grey, or a PNG path; an RGBA one (H, W, 4) uses alpha > 0 as the mask.
+    fit: names among `FITTABLE` that the scene's model and light read (`used_parameters`).
+    solver: ``"lm"`` (Levenberg-Marquardt, the default), ``"gauss-newton"``, ``"dogleg"`` or
+        ``"bfgs"``, or a configured optimistix instance: an ``optx.AbstractLeastSquaresSolver``
+        (``optx.LevenbergMarquardt(rtol=..., atol=...)``, ...) or an ``optx.AbstractMinimiser``
+        (``optx.BFGS(...)``, which minimises half the mean of the squared residuals).
+    mask: (H, W) bool, the pixels to fit (with an RGBA target's alpha); None: all.
+    starts: how many starts; above 1, a multi-start from spread initial values (the first start
+        is the scene's values), keeping the lowest loss.
+    max_steps: the solver's step limit per start.
+    rtol, atol: the named solver's relative and absolute tolerances (optimistix's); unused with
+        an instance, which has its own.
+    seed: the random seed of the spread starts.
+    progress: a progress bar over the starts (when ``starts > 1``).
+
+    Raises `InputError` for a bad target, mask, name, solver or ``starts``.
     """
     t0 = time.perf_counter()
-    if solver not in SOLVERS:
-        raise InputError(f"solver: expected one of {', '.join(SOLVERS)}, got {solver!r}")
+    solver = solver_of(solver, rtol, atol)
     if not (isinstance(starts, int) and starts >= 1):
         raise InputError(f"starts: expected an integer >= 1, got {starts!r}")
-    names = _check_names(scene, fit)
-    tf, m = _target_and_mask(scene, target, mask)
+    names = check_fit_names(scene, fit)
+    tf, m = target_and_mask(scene, target, mask)
     base = params_of(scene)
-    cfg = (scene.material.model, scene.material.interp, scene.light.kind)
-    tj, mj = _to_device(tf, m)
+    tj, mj = target_to_device(tf, m)
     rng = np.random.default_rng(seed)
     inits = [{n: np.asarray(base[n], np.float32) for n in names}]
     inits += [{n: _spread(n, base[n], rng) for n in names} for _ in range(starts - 1)]
-    # the solve is traced while the per-pixel geometry compiles (a process's first fit: -0.17 s)
+    # the solve is traced while the per-pixel geometry compiles
     fixed_info, fixed_now = fixed_ahead(scene)
-    _, solve_compiled = ahead(_solve, cfg, names, solver, max_steps, rtol, atol, fixed_info, base, tj, mj, inits[0])
-    fixed = fixed_now()
+    problem = Problem(scene.shading, names, solver, max_steps, fixed_info, base, tj, mj)
+    _, solve_compiled = ahead(_solve, problem, inits[0])
+    problem = dataclasses.replace(problem, fixed=fixed_now())
     solve_compiled.result()
     best = None
     it = inits
@@ -386,8 +435,7 @@ def fit(scene: Scene, target, fit=("color", "shininess"), solver: str = "lm", ma
 
         it = tqdm(inits, desc="fit starts", unit="start", leave=False)
     for init in it:
-        natural, result, ok, steps, rss, jac, image = _solve(cfg, names, solver, max_steps, rtol, atol, fixed, base, tj,
-                                                             mj, init)  # float32 numpy: the spread starts are too
+        natural, result, ok, steps, rss, jac, image = _solve(problem, init)  # float32 numpy: the spread starts are too
         rss = float(rss)
         if best is None or rss < best[0]:
             best = (rss, init, natural, result, bool(ok), int(steps), jac, image)
@@ -405,4 +453,5 @@ def fit(scene: Scene, target, fit=("color", "shininess"), solver: str = "lm", ma
     )
 
 
-__all__ = ["FITTABLE", "FitResult", "SOLVERS", "fit", "used_parameters"]
+__all__ = ["FITTABLE", "FitResult", "Problem", "SOLVERS", "Solver", "fit", "solve_batch", "solver_of", "target_and_mask",
+           "target_to_device", "used_parameters"]

@@ -19,18 +19,23 @@ import jax.numpy as jnp
 import numpy as np
 
 from .errors import InputError
-from .fitting import _target_and_mask, _to_device, used_parameters
-from .xla import jit
+from .fitting import target_and_mask, target_to_device
+from .parameters import SCALARS, VECTORS, used_parameters
 from .pipeline import fixed_of, params_of, shade
 from .scene import Scene
+from .xla import jit
 
 _COMPONENT = {"r": 0, "g": 1, "b": 2, "x": 0, "y": 1, "z": 2}
-SCALARS = ("shininess", "k")
-VECTORS = ("color", "ambient", "light_direction", "light_position", "toon_levels", "toon_thresholds")
 
 
 def parse_param(scene: Scene, spec: str) -> tuple[str, int | None]:
-    """``"shininess"`` -> ("shininess", None); ``"color.r"`` -> ("color", 0)."""
+    """A ``--param`` spec as (name, component index or None): ``"shininess"`` gives
+    ("shininess", None), ``"color.r"`` ("color", 0), ``"toon_levels.3"`` ("toon_levels", 3).
+
+    scene: the `Scene` whose model and light kind must read the parameter. spec: a scalar's name
+    (`difflight.parameters.SCALARS`) or a vector's (`VECTORS`) with ``.r .g .b``, ``.x .y .z`` or
+    an index. Raises `InputError` otherwise.
+    """
     name, _, comp = spec.strip().partition(".")
     used = used_parameters(scene)
     if name in SCALARS and not comp:
@@ -50,22 +55,29 @@ def _set(p: dict, name: str, index: int | None, v):
 
 
 def landscape(scene: Scene, target, params: list[str], values: np.ndarray, mask=None, chunk: int = 16):
-    """Loss and gradient at each row of ``values`` ((S,) for one parameter, (S, 2) for a pair).
+    """Loss and gradient at each row of ``values``, the other parameters at the scene's values.
 
-    Returns (loss (S,), grad (S,) or (S, 2)); the loss is the mean squared error per masked
-    channel, in [0, 1] units, as `difflight.fit` minimizes.
+    scene: the `Scene` (geometry, camera, the parameters not swept). target: as `difflight.fit`
+    takes it ((H, W, 3) or RGBA image, or a PNG path; `difflight.fitting.target_and_mask`).
+    params: one or two specs for `parse_param` (``["shininess"]``, ``["color.r", "k"]``).
+    values: (S,) for one parameter, (S, 2) for a pair, float. mask: (H, W) bool, the pixels
+    counted; None: all (with an RGBA target's alpha). chunk: rows rendered at once (`jax.lax.map`'s
+    batch size; memory grows with it).
+
+    Returns (loss (S,), grad (S,) or (S, 2)), float32; the loss is the mean squared error per
+    masked channel, in [0, 1] units, as `difflight.fit` minimizes.
     """
     specs = tuple(parse_param(scene, s) for s in params)
-    tf, m = _target_and_mask(scene, target, mask)
-    cfg = (scene.material.model, scene.material.interp, scene.light.kind)
+    tf, m = target_and_mask(scene, target, mask)
     vals = np.asarray(values, np.float32).reshape(len(values), -1) if len(specs) > 1 \
         else np.asarray(values, np.float32).reshape(-1)
-    lv, gv = _sweep(cfg, specs, chunk, fixed_of(scene), params_of(scene), *_to_device(tf, m), jax.device_put(vals))
+    lv, gv = _sweep(scene.shading, specs, chunk, fixed_of(scene), params_of(scene), *target_to_device(tf, m),
+                    jax.device_put(vals))
     return np.asarray(lv), np.asarray(gv)
 
 
 @jit(static_argnums=(0, 1, 2))
-def _sweep(cfg, specs, chunk, fixed, base, target, mask, vals):
+def _sweep(config, specs, chunk, fixed, base, target, mask, vals):
     """`landscape`'s loss and gradient at each row of ``vals``, ``chunk`` rows at a time (one
     compiled function for all calls of the same shapes)."""
     n = jnp.sum(mask) * 3
@@ -74,13 +86,15 @@ def _sweep(cfg, specs, chunk, fixed, base, target, mask, vals):
         p = base
         for (name, index), x in zip(specs, jnp.atleast_1d(v)):
             p = _set(p, name, index, x)
-        r = (shade(*cfg, fixed, p) - target) * mask[..., None]
+        r = (shade(config, fixed, p) - target) * mask[..., None]
         return jnp.sum(r * r) / n
 
     return jax.lax.map(jax.value_and_grad(loss), vals, batch_size=chunk)
 
 
 def parse_range(text: str, log: bool) -> tuple[float, float]:
+    """``--range LO:HI`` as (lo, hi), finite with lo < hi (and lo > 0 where ``log``: a log
+    scale). Raises `InputError` otherwise."""
     try:
         lo, hi = (float(x) for x in text.split(":"))
     except ValueError:
@@ -91,12 +105,21 @@ def parse_range(text: str, log: bool) -> tuple[float, float]:
 
 
 def grid(lo: float, hi: float, steps: int, log: bool) -> np.ndarray:
+    """``steps`` values from ``lo`` to ``hi`` inclusive, (steps,) float64: evenly spaced, or
+    geometrically where ``log``."""
     return np.geomspace(lo, hi, steps) if log else np.linspace(lo, hi, steps)
 
 
 def write_outputs(out_dir: str, params: list[str], values: np.ndarray, loss: np.ndarray, grad: np.ndarray,
                   true=None, log: bool = False) -> list[str]:
-    """landscape.csv and landscape.png (matplotlib, the ``plot`` extra)."""
+    """Write landscape.csv and landscape.png (matplotlib, the ``plot`` extra) into ``out_dir``
+    (made if missing), each atomically; returns their paths.
+
+    params: the specs swept (the column names). values, loss, grad: as `landscape` took and gave
+    them ((S,) or (S, 2); a pair's S is a square, steps x steps, for the map). true: the true
+    values, one per parameter, marked on the plot; None: none. log: a log scale on the
+    parameter's axis (for a pair, the second's).
+    """
     os.makedirs(out_dir, exist_ok=True)
     csv_path = os.path.join(out_dir, "landscape.csv")
     with open(csv_path + ".tmp", "w", newline="") as fh:

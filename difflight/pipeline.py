@@ -19,14 +19,14 @@ from . import raster
 from .errors import InputError, outside_stacklevel
 from .xla import ahead, jit
 from .image import finish, finish_unorm8
+from .parameters import PARAM_NAMES
 from .reflect import REFLECTION, light_vector
-from .scene import Scene
-
-PARAM_NAMES = ("color", "ambient", "shininess", "k", "toon_levels", "toon_thresholds", "light_direction", "light_position")
+from .scene import Scene, ShadingConfig
 
 
 def params_of(scene: Scene) -> dict:
-    """The scene's material and light as a dict of float32 arrays (the parameters a fit can move).
+    """The scene's material and light as a dict of float32 arrays, one per row of
+    `difflight.parameters.PARAMETERS` that the scene's light kind admits.
 
     ``color`` (3,), ``ambient`` (3,), ``shininess`` (), ``k`` (), ``toon_levels`` (4,),
     ``toon_thresholds`` (3,), and ``light_direction`` (3,) for a directional light or
@@ -92,13 +92,14 @@ def fixed_ahead(scene: Scene, frags: raster.Fragments | None = None):
     return Fixed(info, view, background), fixed
 
 
-def shade(model: str, interp: str, light: str, fixed: Fixed, params: dict):
+def shade(config: ShadingConfig, fixed: Fixed, params: dict):
     """The fragment colours for one set of parameters: (H, W, 3) float32 in [0, 1], top row first.
 
-    ``model``, ``interp``, ``light`` name the reflection model, interpolation model and light
-    kind; ``params`` is a dict as `params_of` returns (every key the model uses).
+    config: the reflection model, interpolation and light kind (`Scene.shading`; static under
+    ``jax.jit``). fixed: the geometry and view (`fixed_of`). params: a dict as `params_of`
+    returns, every key the model and light read (`difflight.parameters.read_by`).
     """
-    return finish(_fragment_colors(model, interp, light, fixed, params), *_layout(fixed))
+    return finish(_fragment_colors(config, fixed, params), *_layout(fixed))
 
 
 def _layout(fixed: Fixed) -> tuple:
@@ -107,8 +108,9 @@ def _layout(fixed: Fixed) -> tuple:
     return surf.setup.top, surf.setup.valid, fixed.background, surf.mask.shape
 
 
-def _fragment_colors(model: str, interp: str, light: str, fixed: Fixed, params: dict):
+def _fragment_colors(config: ShadingConfig, fixed: Fixed, params: dict):
     """``gl_FragColor`` per fragment: (N, 3), unclamped."""
+    model, interp, light = config
     surf = fixed.surface
     f = REFLECTION[model]
     if interp == "gouraud":
@@ -120,18 +122,13 @@ def _fragment_colors(model: str, interp: str, light: str, fixed: Fixed, params: 
     return color
 
 
-_shade = jit(shade, static_argnums=(0, 1, 2))
+_shade = jit(shade, static_argnums=(0,))
 
 
 def _check_params(scene: Scene, params: dict) -> None:
     unknown = sorted(set(params) - set(PARAM_NAMES))
     if unknown:
         raise InputError(f"params: expected names among {', '.join(PARAM_NAMES)}, got {', '.join(unknown)}")
-
-
-def _config(scene: Scene) -> tuple:
-    """(model, interp, light kind): the static part of a shading call."""
-    return scene.material.model, scene.material.interp, scene.light.kind
 
 
 def renderer(scene: Scene) -> Callable[[dict], jax.Array]:
@@ -143,13 +140,13 @@ def renderer(scene: Scene) -> Callable[[dict], jax.Array]:
     """
     fixed = fixed_of(scene)
     defaults = params_of(scene)
-    cfg = _config(scene)
+    config = scene.shading
 
     def f(params: dict):
         _check_params(scene, params)
-        return _shade(*cfg, fixed, {**defaults, **params})
+        return _shade(config, fixed, {**defaults, **params})
 
-    f.fixed, f.defaults, f.config = fixed, defaults, cfg
+    f.fixed, f.defaults, f.config = fixed, defaults, config
     return f
 
 
@@ -158,12 +155,11 @@ def render(scene: Scene) -> np.ndarray:
     return np.asarray(renderer(scene)({}))
 
 
-@jit(static_argnums=(0, 1, 2))
-def _render_unorm8(model, interp, light, vertices, normals, face_normals, faces, mv, nmat, frags, fl, light_matrix,
-                   background, params):
-    surf = interp_mod.surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, fl)
+@jit(static_argnums=(0,))
+def _render_unorm8(config, vertices, normals, face_normals, faces, mv, nmat, frags, fl, light_matrix, background, params):
+    surf = interp_mod.surface(config.interp, vertices, normals, face_normals, faces, mv, nmat, frags, fl)
     fixed = Fixed(surf, light_matrix, background)
-    return finish_unorm8(_fragment_colors(model, interp, light, fixed, params), *_layout(fixed))
+    return finish_unorm8(_fragment_colors(config, fixed, params), *_layout(fixed))
 
 
 def render_unorm8(scene: Scene) -> np.ndarray:
@@ -174,7 +170,7 @@ def render_unorm8(scene: Scene) -> np.ndarray:
     parameters, as `renderer` keeps it), with a quarter of the read-back.
     """
     d = scene.device
-    return np.array(_render_unorm8(*_config(scene), *_surface_inputs(scene, None), d["view"], d["background"],
+    return np.array(_render_unorm8(scene.shading, *_surface_inputs(scene, None), d["view"], d["background"],
                                    params_of(scene)))  # writable, as numpy callers expect
 
 

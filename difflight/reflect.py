@@ -1,4 +1,4 @@
-"""Stage 5: the reflection models, one pure function each (DESIGN.md, "Reflection models").
+"""Stage 5: the reflection models, one pure function each (docs/conventions.md, "Reflection models").
 
 All vectors are in eye space. ``N`` is the unit normal, ``L`` the unit direction in which the
 light travels, ``V`` the unit vector to the eye (``normalize(-p)``), ``p`` the parameters (a
@@ -30,6 +30,7 @@ from .fp32 import dot, mat_vec, mul, normalize, reflect, safe_pow
 from .xla import fence
 
 MODELS = ("lambert", "phong", "blinn", "toon", "minnaert")
+LIGHT_KINDS = ("directional", "point")  # the kinds `light_vector` computes L for
 
 
 def lambert_term(N, L):

@@ -45,6 +45,7 @@ import os
 import tomllib
 import warnings
 from importlib import resources
+from typing import NamedTuple
 
 import jax
 import numpy as np
@@ -53,9 +54,9 @@ from . import camera as cam
 from .errors import InputError, outside_stacklevel
 from .interpolate import INTERPS
 from .mesh import BUILTINS, Mesh, builtin, load_mesh
-from .reflect import MODELS
+from .parameters import scene_values
+from .reflect import LIGHT_KINDS, MODELS
 
-LIGHT_KINDS = ("directional", "point")
 PRESETS = ("ex11_01", "ex11_02")
 MAX_SIZE = 8192
 
@@ -96,6 +97,23 @@ class Material:
     @property
     def ambient_rgb(self) -> tuple[float, float, float]:
         return default_ambient(self.model) if self.ambient is None else self.ambient
+
+
+class ShadingConfig(NamedTuple):
+    """Which shader a scene runs: the reflection model, the interpolation and the light kind.
+
+    Hashable, so that it is a static argument of a compiled function; `Scene.shading` (or
+    ``ShadingConfig.of(scene)``) makes it from a scene.
+    """
+
+    model: str  # one of `difflight.MODELS`
+    interp: str  # one of `difflight.INTERPS`
+    light: str  # one of `LIGHT_KINDS`
+
+    @classmethod
+    def of(cls, scene: "Scene") -> "ShadingConfig":
+        """The scene's configuration, `Scene.shading`."""
+        return scene.shading
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -164,16 +182,14 @@ class Scene:
         """What the renderer reads, as JAX arrays, transferred once: the matrices (``mv``,
         ``projection``, ``normal``, ``view``), the ``background``, and ``params``, the material
         and light as `difflight.params_of` gives them."""
-        m, li = self.material, self.light
-        params = {"color": m.color, "ambient": m.ambient_rgb, "shininess": m.shininess, "k": m.k,
-                  "toon_levels": m.toon_levels, "toon_thresholds": m.toon_thresholds}
-        if li.kind == "directional":
-            params["light_direction"] = li.direction
-        else:
-            params["light_position"] = li.position
         return jax.device_put({"mv": self.mv_matrix, "projection": self.projection, "normal": self.normal_matrix,
                                "view": self.view_matrix, "background": np.asarray(self.background, np.float32),
-                               "params": {k: np.asarray(v, np.float32) for k, v in params.items()}})
+                               "params": scene_values(self)})
+
+    @property
+    def shading(self) -> "ShadingConfig":
+        """The static part of shading this scene: (model, interp, light kind)."""
+        return ShadingConfig(self.material.model, self.material.interp, self.light.kind)
 
     def with_overrides(self, **kw) -> "Scene":
         """A copy with material fields (model, interp, color, ...) or ``size`` replaced."""

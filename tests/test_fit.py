@@ -10,6 +10,7 @@ import zlib
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 import pytest
 
 import difflight as dl
@@ -36,22 +37,22 @@ def test_gradient_matches_central_differences(model, interp, light):
     differences of the same model computed in float64 (plain arithmetic, not the driver's float32)."""
     scene = small_scene(model, interp, light)
     fixed = pipeline.fixed_of(scene)
-    cfg = (model, interp, light)
+    cfg = scene.shading
     p0 = pipeline.params_of(scene)
-    target = pipeline.shade(*cfg, fixed, {**p0, "color": jnp.array([0.3, 0.5, 0.45]), "shininess": jnp.float32(12.0),
+    target = pipeline.shade(cfg, fixed, {**p0, "color": jnp.array([0.3, 0.5, 0.45]), "shininess": jnp.float32(12.0),
                                            "k": jnp.float32(0.4), "toon_levels": jnp.array([0.9, 0.6, 0.3, 0.1])})
     names = sorted(F.used_parameters(scene))
     p = {**p0, "shininess": jnp.float32(18.0), "k": jnp.float32(0.55), "ambient": jnp.array([0.05, 0.08, 0.02])}
 
     def loss(q):
-        return jnp.mean((pipeline.shade(*cfg, fixed, q) - target) ** 2)
+        return jnp.mean((pipeline.shade(cfg, fixed, q) - target) ** 2)
 
     grad = jax.jit(jax.grad(loss))(p)
     rng = np.random.default_rng(0)
     with jax.enable_x64(True), fp32.plain_arithmetic():
         fixed64 = jax.tree_util.tree_map(lambda a: a.astype(jnp.float64) if a.dtype == jnp.float32 else a, fixed)
         target64 = target.astype(jnp.float64)
-        loss64 = jax.jit(lambda q: jnp.mean((pipeline.shade(*cfg, fixed64, q) - target64) ** 2))
+        loss64 = jax.jit(lambda q: jnp.mean((pipeline.shade(cfg, fixed64, q) - target64) ** 2))
         p64 = {k: jnp.asarray(v, jnp.float64) for k, v in p.items()}
         for name in names:
             v = rng.normal(size=np.shape(p[name]))
@@ -115,6 +116,43 @@ def test_solvers_all_run_and_lm_dogleg_recover(gl):
     assert all(v < init.loss * 1.0001 + 1e-3 for v in losses.values()), losses
 
 
+def test_fit_takes_a_configured_optimistix_solver():
+    """An optimistix instance, least squares or minimiser, brings its own tolerances: the fit is
+    the named solver's with the same ones, value for value; a new, equal instance finds the
+    solve already compiled."""
+    events = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda name, *a, **k: events.append(name) if name == "/jax/core/compile/backend_compile_duration" else None)
+    scene = small_scene("phong", "phong", size=(32, 32))
+    true = scene.with_overrides(shininess=40.0, color=(0.3, 0.5, 0.6))
+    target = dl.to_unorm8(dl.render(true))
+    for name, make in (("lm", optx.LevenbergMarquardt), ("bfgs", optx.BFGS)):
+        named = F.fit(scene, target, fit=["color", "shininess"], solver=name, rtol=1e-5, atol=1e-7, max_steps=64)
+        given = F.fit(scene, target, fit=["color", "shininess"], solver=make(rtol=1e-5, atol=1e-7), max_steps=64)
+        n = len(events)
+        again = F.fit(scene, target, fit=["color", "shininess"], solver=make(rtol=1e-5, atol=1e-7), max_steps=64)
+        assert len(events) == n, f"{name}: {len(events) - n} new compilations for an equal solver"
+        for res in (given, again):
+            assert res.steps == named.steps and res.success == named.success
+            for k in named.params:
+                np.testing.assert_array_equal(res.params[k], named.params[k], err_msg=f"{name} {k}")
+        if name == "lm":
+            assert named.success and _errors(named, true)["color"] <= 1 / 255
+            assert abs(float(named.params["shininess"]) - 40.0) < 0.5
+    # another configuration is another solve: a looser LM stops no later
+    loose = F.fit(scene, target, fit=["color", "shininess"], solver=optx.LevenbergMarquardt(rtol=1e-2, atol=1e-2))
+    tight = F.fit(scene, target, fit=["color", "shininess"], solver=optx.LevenbergMarquardt(rtol=1e-6, atol=1e-8))
+    assert loose.steps < tight.steps, (loose.steps, tight.steps)
+
+
+@pytest.mark.parametrize("bad", ["newton", "LM", None, 3, optx.Newton(rtol=1e-4, atol=1e-6), optx.LevenbergMarquardt],
+                         ids=["newton", "LM", "None", "3", "root-finder", "class"])
+def test_fit_refuses_a_solver_that_is_neither_a_name_nor_an_optimistix_solver(phong_scene, bad):
+    target = dl.to_unorm8(dl.render(phong_scene))
+    with pytest.raises(dl.InputError, match=r"^solver: expected one of lm, gauss-newton, dogleg, bfgs or an optimistix"):
+        F.fit(phong_scene, target, fit=["color"], solver=bad)
+
+
 @pytest.mark.parametrize("model", ["lambert", "phong", "blinn", "toon", "minnaert"])
 def test_a_fits_shading_and_a_batched_one_give_the_renders_values(model):
     """The image a fit's step shades (forward mode, `fitting._value_and_jacobian`) and a
@@ -131,9 +169,9 @@ def test_a_fits_shading_and_a_batched_one_give_the_renders_values(model):
             base = pipeline.params_of(scene)
             names_l = names + (("light_direction",) if light == "directional" else ("light_position",))
             theta = {n: base[n] for n in names_l}
-            zeros = jnp.zeros(want.shape, jnp.float32)
-            _, _, img = jax.jit(lambda th: F._value_and_jacobian(pipeline._config(scene), names_l, f.fixed, base, zeros,
-                                                                 jnp.ones(want.shape[:2], jnp.float32), th))(theta)
+            problem = F.Problem(scene.shading, names_l, F.solver_of("lm"), 1, f.fixed, base,
+                                jnp.zeros(want.shape, jnp.float32), jnp.ones(want.shape[:2], jnp.float32))
+            _, _, img = jax.jit(F._value_and_jacobian)(problem, theta)
             np.testing.assert_array_equal(np.asarray(img), want, err_msg=f"{model}/{interp}/{light}: fit")
             batch = jax.jit(jax.vmap(f))({n: jnp.stack([base[n]] * 2) for n in names_l})
             np.testing.assert_array_equal(np.asarray(batch[1]), want, err_msg=f"{model}/{interp}/{light}: vmap")

@@ -1,5 +1,5 @@
 """The five reflection models against a direct NumPy (float64) transcription of the lecture's GLSL,
-and finite gradients at the edge cases of DESIGN.md ("Reflection models", "Gradients").
+and finite gradients at the edge cases of docs/conventions.md ("Reflection models", "Gradients").
 
 The reference below is written from the GLSL, independently of difflight's helpers.
 L is the direction in which the light travels, so the Lambert term is d = max(dot(N, -L), 0).
@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from difflight import reflect as R
+from difflight.parameters import PARAMETERS
 
 MODEL_NAMES = ("lambert", "phong", "blinn", "toon", "minnaert")
 N_VEC = 4000
@@ -264,13 +265,20 @@ EDGE_PARAMS = {
     "k0_s1": {"k": 0.0, "shininess": 1.0},
 }
 
-USES = {
-    "lambert": ("color", "ambient"),
-    "phong": ("color", "ambient", "shininess"),
-    "blinn": ("color", "ambient", "shininess"),
-    "toon": ("color", "ambient", "toon_levels", "toon_thresholds"),
-    "minnaert": ("color", "ambient", "k"),
-}
+# the material parameters each model reads, as the table of parameters says (the light's reach
+# the models as L, not through p)
+USES = {m: tuple(p.name for p in PARAMETERS if m in p.models and p.section == "material") for m in MODEL_NAMES}
+
+
+def test_the_table_names_each_models_material_parameters():
+    assert USES == {
+        "lambert": ("color", "ambient"),
+        "phong": ("color", "ambient", "shininess"),
+        "blinn": ("color", "ambient", "shininess"),
+        "toon": ("color", "ambient", "toon_levels", "toon_thresholds"),
+        "minnaert": ("color", "ambient", "k"),
+    }
+    assert set(LECTURE) == {p.name for p in PARAMETERS if p.section == "material"}
 
 
 @functools.lru_cache(maxsize=None)
