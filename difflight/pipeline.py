@@ -25,8 +25,8 @@ from .scene import Scene, ShadingConfig
 
 
 def params_of(scene: Scene) -> dict:
-    """The scene's material and light as a dict of float32 arrays, one per row of
-    `difflight.parameters.PARAMETERS` that the scene's light kind admits.
+    """The `Scene` ``scene``'s material and light as a dict of float32 device arrays, one per row
+    of `difflight.parameters.PARAMETERS` that the scene's light kind admits.
 
     ``color`` (3,), ``ambient`` (3,), ``shininess`` (), ``k`` (), ``toon_levels`` (4,),
     ``toon_thresholds`` (3,), and ``light_direction`` (3,) for a directional light or
@@ -38,14 +38,15 @@ def params_of(scene: Scene) -> dict:
 class Fixed(NamedTuple):
     """What a renderer holds fixed: the geometry as the shading sees it, and the view."""
 
-    surface: interp_mod.Surface
+    surface: interp_mod.Surface  # the per-pixel geometry of the scene's interpolation (`interpolate.surface`)
     light_matrix: jax.Array  # (4, 4) world -> eye (uLightMatrix)
     background: jax.Array  # (3,) the clear colour
 
 
 def rasterize_scene(scene: Scene, once: bool = False) -> raster.Fragments:
-    """Clip and rasterize the scene's mesh: `Fragments` in GL row order. ``once``: see
-    `raster.rasterize`."""
+    """Clip and rasterize the `Scene` ``scene``'s mesh: `Fragments` in GL row order (bottom row
+    first). once: a rasterization made once for many shadings (a fit, a `renderer`):
+    fewer kernels to compile, the same fragments (`raster.rasterize`)."""
     m, d = scene.mesh.device, scene.device
     clip = raster.clip_positions(m["vertices"], d["mv"], d["projection"])
     return raster.rasterize(clip, m["faces"], scene.width, scene.height, once=once)
@@ -72,14 +73,18 @@ def _surface_inputs(scene: Scene, frags: raster.Fragments | None, once: bool = F
 
 
 def fixed_of(scene: Scene, frags: raster.Fragments | None = None) -> Fixed:
-    """Rasterize once and precompute the per-pixel geometry of the scene's interpolation model."""
+    """Rasterize once and precompute the per-pixel geometry of the scene's interpolation model.
+
+    scene: the `Scene`. frags: its `rasterize_scene` where already made; None: rasterize here.
+    """
     return fixed_ahead(scene, frags)[1]()
 
 
 def fixed_ahead(scene: Scene, frags: raster.Fragments | None = None):
-    """`fixed_of` in two steps: rasterize, and start compiling the per-pixel geometry on
-    `xla.ahead`'s worker. Returns the `Fixed`'s shapes and types (to trace, meanwhile, what
-    takes it: a fit's solve) and a function that waits for that compile and gives the `Fixed`."""
+    """`fixed_of` (same arguments) in two steps: rasterize, and start compiling the per-pixel
+    geometry on `xla.ahead`'s worker. Returns the `Fixed`'s shapes and types (to trace, meanwhile,
+    what takes it: a fit's solve) and a function that waits for that compile and gives the
+    `Fixed`."""
     interp = scene.material.interp
     inputs = _surface_inputs(scene, frags, once=True)
     info, compiled = ahead(_surface, interp, *inputs)
@@ -132,11 +137,14 @@ def _check_params(scene: Scene, params: dict) -> None:
 
 
 def renderer(scene: Scene) -> Callable[[dict], jax.Array]:
-    """A pure function ``f(params) -> (H, W, 3) float32`` with the scene's geometry and camera fixed.
+    """A pure function ``f(params) -> (H, W, 3) float32`` with the `Scene` ``scene``'s geometry
+    and camera fixed.
 
     ``params`` is a dict like `params_of` returns; missing keys take the scene's values, so
-    ``f({"shininess": s})`` works. ``f`` is jit-, grad- and vmap-able (vmap over params).
-    The rasterization happens here, once, not in ``f``.
+    ``f({"shininess": s})`` works; a key not in `PARAM_NAMES` raises `InputError`. ``f`` is
+    jit-, grad- and vmap-able (vmap over params). The rasterization happens here, once, not in
+    ``f``. ``f.fixed`` (`Fixed`), ``f.defaults`` (the scene's `params_of`) and ``f.config``
+    (`Scene.shading`) are what it holds.
     """
     fixed = fixed_of(scene)
     defaults = params_of(scene)
@@ -151,7 +159,8 @@ def renderer(scene: Scene) -> Callable[[dict], jax.Array]:
 
 
 def render(scene: Scene) -> np.ndarray:
-    """Render a scene: (H, W, 3) float32 in [0, 1], top row first (before 8-bit conversion)."""
+    """Render the `Scene` ``scene``: (H, W, 3) float32 in [0, 1], top row first (before 8-bit
+    conversion)."""
     return np.asarray(renderer(scene)({}))
 
 
@@ -163,7 +172,8 @@ def _render_unorm8(config, vertices, normals, face_normals, faces, mv, nmat, fra
 
 
 def render_unorm8(scene: Scene) -> np.ndarray:
-    """Render a scene to the 8-bit framebuffer GL would read back: (H, W, 3) uint8, top row first.
+    """Render the `Scene` ``scene`` to the 8-bit framebuffer GL would read back: (H, W, 3) uint8,
+    top row first.
 
     The same bytes as ``to_unorm8(render(scene))``. After rasterization, the per-pixel geometry,
     the shading and the quantization are one compiled call (nothing is kept for another set of
@@ -175,12 +185,13 @@ def render_unorm8(scene: Scene) -> np.ndarray:
 
 
 def coverage(scene: Scene) -> np.ndarray:
-    """(H, W) bool: the pixels the mesh covers, top row first."""
+    """(H, W) bool: the pixels the `Scene` ``scene``'s mesh covers, top row first."""
     return np.asarray(rasterize_scene(scene).mask)[::-1]
 
 
 def render_rgba(scene: Scene) -> np.ndarray:
-    """(H, W, 4) float32: `render` plus alpha 1 on covered pixels and 0 elsewhere."""
+    """(H, W, 4) float32: `render` of the `Scene` ``scene`` plus alpha 1 on covered pixels and 0
+    elsewhere (a target whose alpha is the mask, as `difflight.fit` reads it)."""
     f = renderer(scene)
     rgb = np.asarray(f({}))
     alpha = np.asarray(f.fixed.surface.mask)[::-1, :, None].astype(np.float32)

@@ -1,10 +1,12 @@
 """Stage 5: the reflection models, one pure function each (docs/conventions.md, "Reflection models").
 
-All vectors are in eye space. ``N`` is the unit normal, ``L`` the unit direction in which the
-light travels, ``V`` the unit vector to the eye (``normalize(-p)``), ``p`` the parameters (a
-dict of arrays, see `difflight.params_of`). Each function returns the unclamped colour
-``(..., 3)``; it mirrors one GLSL function in ``difflight/shaders/reflect.glsl``, written in the
-same order of operations so that float32 rounding agrees.
+All vectors are in eye space, float32 arrays of shape ``(..., 3)`` that broadcast together.
+``N`` is the unit normal, ``L`` the unit direction in which the light travels, ``V`` the unit
+vector to the eye (``normalize(-p)``), ``p`` the parameters (a dict of float32 arrays, see
+`difflight.params_of`; each model reads the keys `difflight.parameters.read_by` names). Each
+function returns the unclamped colour ``(..., 3)`` float32; it mirrors one GLSL function in
+``difflight/shaders/reflect.glsl``, written in the same order of operations so that float32
+rounding agrees.
 
 With ``d = max(dot(N, -L), 0)`` (the Lambert term), ``C`` the colour and ``A`` the ambient:
 
@@ -39,22 +41,26 @@ def lambert_term(N, L):
 
 
 def lambert(N, L, V, p):
+    """Lambert: ambient and diffuse (formula and arguments: the module's docstring)."""
     return p["ambient"] + mul(p["color"], lambert_term(N, L)[..., None])
 
 
 def phong(N, L, V, p):
+    """Phong: Lambert plus a specular lobe about the reflected light (see the module's docstring)."""
     d = lambert_term(N, L)
     spec = safe_pow(jnp.maximum(dot(reflect(L, N), V), 0.0), p["shininess"])
     return (p["ambient"] + mul(p["color"], d[..., None])) + mul(p["color"], spec[..., None])
 
 
 def blinn(N, L, V, p):
+    """Blinn-Phong: Lambert plus a specular lobe about the half vector (see the module's docstring)."""
     d = lambert_term(N, L)
     spec = safe_pow(jnp.maximum(dot(normalize(-L + V), N), 0.0), p["shininess"])
     return (p["ambient"] + mul(p["color"], d[..., None])) + mul(p["color"], spec[..., None])
 
 
 def toon(N, L, V, p):
+    """Toon: the Lambert term quantized to levels by thresholds (see the module's docstring)."""
     d = lambert_term(N, L)[..., None]
     t, lv = p["toon_thresholds"], p["toon_levels"]
     level = jnp.where(d > t[0], lv[0], jnp.where(d > t[1], lv[1], jnp.where(d > t[2], lv[2], lv[3])))
@@ -62,6 +68,7 @@ def toon(N, L, V, p):
 
 
 def minnaert(N, L, V, p):
+    """Minnaert, with the exponent parameter ``k`` (see the module's docstring)."""
     d = lambert_term(N, L)
     k = p["k"]
     p1 = safe_pow(d, 1.0 + k)
@@ -73,8 +80,10 @@ REFLECTION = {"lambert": lambert, "phong": phong, "blinn": blinn, "toon": toon, 
 
 
 def light_vector(kind: str, position, light_matrix, p):
-    """``L`` at eye-space points ``position`` (..., 3) for a light given in world space.
+    """``L`` (..., 3) float32 at eye-space points ``position`` (..., 3) for a light given in world space.
 
+    kind: one of `LIGHT_KINDS`. light_matrix: (4, 4) float32, world -> eye (``uLightMatrix``).
+    p: the parameters, with ``light_direction`` (3,) or ``light_position`` (3,) by ``kind``.
     directional: ``normalize(mat3(uLightMatrix) * uLightDirection)``.
     point: ``normalize(p - q)`` with ``q = (uLightMatrix * vec4(uPointLightLocation, 1)).xyz``.
     """

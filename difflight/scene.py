@@ -62,12 +62,17 @@ MAX_SIZE = 8192
 
 
 def default_ambient(model: str) -> tuple[float, float, float]:
-    """The lecture's ambient: 0.1 for Phong and Blinn (11.2), 0 for the others."""
+    """The lecture's ambient for the reflection model ``model``: 0.1 for Phong and Blinn (11.2),
+    0 for the others."""
     return (0.1, 0.1, 0.1) if model in ("phong", "blinn") else (0.0, 0.0, 0.0)
 
 
 @dataclasses.dataclass(frozen=True)
 class Camera:
+    """The camera, world space, as the scene file's [camera] (glMatrix ``lookAt`` and
+    ``perspective``): eye, target, up (3,) each; fovy_deg: the vertical field of view in degrees,
+    in (0, 180); near, far: the clip distances, 0 < near < far."""
+
     eye: tuple = (0.0, 0.0, 4.0)
     target: tuple = (0.0, 0.0, 0.0)
     up: tuple = (0.0, 1.0, 0.0)
@@ -78,6 +83,9 @@ class Camera:
 
 @dataclasses.dataclass(frozen=True)
 class Light:
+    """The light, world space: kind ``"directional"`` (reads direction) or ``"point"`` (reads
+    position), each a (3,) tuple."""
+
     kind: str = "directional"
     direction: tuple = (2.0, -1.0, -1.0)  # the way the light travels (world space)
     position: tuple = (2.0, 2.0, 2.0)  # a point light's location (world space)
@@ -85,6 +93,10 @@ class Light:
 
 @dataclasses.dataclass(frozen=True)
 class Material:
+    """The material: model (one of `MODELS`), interp (one of `difflight.INTERPS`), and the
+    parameters the models read (`difflight.parameters.PARAMETERS`): color and ambient (3,) in
+    [0, 1], shininess >= 0, k in [0, 1], toon_thresholds (3,) and toon_levels (4,) in [0, 1]."""
+
     model: str = "phong"
     interp: str = "phong"
     color: tuple = (0.8, 0.3, 0.2)
@@ -96,6 +108,7 @@ class Material:
 
     @property
     def ambient_rgb(self) -> tuple[float, float, float]:
+        """The ambient colour the shading reads: ``ambient``, or the model's default (`default_ambient`)."""
         return default_ambient(self.model) if self.ambient is None else self.ambient
 
 
@@ -123,7 +136,15 @@ def _frozen(a: np.ndarray) -> np.ndarray:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Scene:
-    """One frame: mesh, transform, camera, light, material, image size ``(width, height)``."""
+    """One frame: mesh, transform, camera, light, material, image size ``(width, height)``.
+
+    mesh: a `Mesh` (object space). size: (width, height) in pixels, each in [1, `MAX_SIZE`].
+    background: the clear colour, (3,) in [0, 1]. translate, rotate_deg (degrees about x, then
+    y, then z), scale (> 0): the model transform ``T Rz Ry Rx S``. camera, light, material: as
+    their classes say. source: the name messages give the scene (its file). mesh_spec: the
+    [mesh] table it came from, which `save_scene` writes back. Validated on construction
+    (`validate`): a bad field raises `InputError`.
+    """
 
     mesh: Mesh
     size: tuple[int, int] = (320, 200)
@@ -192,7 +213,8 @@ class Scene:
         return ShadingConfig(self.material.model, self.material.interp, self.light.kind)
 
     def with_overrides(self, **kw) -> "Scene":
-        """A copy with material fields (model, interp, color, ...) or ``size`` replaced."""
+        """A copy with material fields (model, interp, color, ...) or the scene's own (``size``,
+        ``background`` ...) replaced, given by keyword; validated as any `Scene`."""
         mat_fields = {f.name for f in dataclasses.fields(Material)}
         mat = {k: v for k, v in kw.items() if k in mat_fields}
         rest = {k: v for k, v in kw.items() if k not in mat_fields}
@@ -238,7 +260,7 @@ def _choice(src, key, value, options) -> str:
 
 
 def validate(s: Scene) -> None:
-    """Check every field of a scene; raise `InputError` naming the first bad one."""
+    """Check every field of the `Scene` ``s``; raise `InputError` naming the first bad one."""
     src = s.source
     if not isinstance(s.mesh, Mesh):
         _fail(src, "mesh", "a difflight Mesh", type(s.mesh).__name__)
@@ -292,7 +314,11 @@ def _section_keys(cls) -> set[str]:
 
 
 def scene_from_dict(doc: dict, source: str = "<scene>", base_dir: str = ".") -> Scene:
-    """Build and validate a `Scene` from a parsed TOML document."""
+    """Build and validate a `Scene` from a parsed TOML document ``doc`` (the module's format).
+
+    source: the name messages give it (the file's). base_dir: the folder a relative
+    ``mesh.path`` is read from. Unknown keys give one warning naming them.
+    """
     unknown = [k for k in doc if k not in _TOP]
     for sec, allowed in (("mesh", _MESH), ("camera", _section_keys(Camera)), ("light", _section_keys(Light)),
                          ("material", _section_keys(Material))):
@@ -368,7 +394,8 @@ def scene_to_dict(scene: Scene, mesh: dict | None = None) -> dict:
 
 
 def save_scene(scene: Scene, path: str | os.PathLike, mesh: dict | None = None) -> str:
-    """Write the scene as a TOML file (atomically) that `load_scene` reads back to the same scene."""
+    """Write the `Scene` ``scene`` to ``path`` as a TOML file (atomically) that `load_scene` reads
+    back to the same scene; returns the path. mesh: as `scene_to_dict`."""
     import tomli_w
 
     text = tomli_w.dumps(scene_to_dict(scene, mesh))
@@ -381,7 +408,8 @@ def save_scene(scene: Scene, path: str | os.PathLike, mesh: dict | None = None) 
 
 
 def load_scene(path: str | os.PathLike) -> Scene:
-    """Read and validate a scene TOML file, or a preset by name (``ex11_01``, ``ex11_02``)."""
+    """Read and validate the scene TOML file at ``path``, or a preset by name (``ex11_01``,
+    ``ex11_02``). Raises `InputError` for a missing file, bad TOML or a bad field."""
     path = os.fspath(path)
     if path in PRESETS:
         return preset(path)
