@@ -54,7 +54,7 @@ from . import camera as cam
 from .errors import InputError, outside_stacklevel
 from .interpolate import INTERPS
 from .mesh import BUILTINS, Mesh, builtin, load_mesh
-from .parameters import scene_values
+from .parameters import PARAMETERS, scene_values
 from .reflect import LIGHT_KINDS, MODELS
 
 PRESETS = ("ex11_01", "ex11_02")
@@ -286,21 +286,32 @@ def validate(s: Scene) -> None:
     far = _num(src, "camera.far", c.far, 0.0, lo_open=True)
     if not far > near:
         _fail(src, "camera.far", f"a number greater than camera.near ({near:g})", c.far)
-    li = s.light
-    _choice(src, "light.kind", li.kind, LIGHT_KINDS)
-    if np.linalg.norm(_vec(src, "light.direction", li.direction, 3)) == 0:
-        _fail(src, "light.direction", "a non-zero direction", li.direction)
-    _vec(src, "light.position", li.position, 3)
-    m = s.material
-    _choice(src, "material.model", m.model, MODELS)
-    _choice(src, "material.interp", m.interp, INTERPS)
-    _vec(src, "material.color", m.color, 3, 0.0, 1.0)
-    if m.ambient is not None:
-        _vec(src, "material.ambient", m.ambient, 3, 0.0, 1.0)
-    _num(src, "material.shininess", m.shininess, 0.0)
-    _num(src, "material.k", m.k, 0.0, 1.0)
-    _vec(src, "material.toon_thresholds", m.toon_thresholds, 3, 0.0, 1.0)
-    _vec(src, "material.toon_levels", m.toon_levels, 4, 0.0, 1.0)
+    _choice(src, "light.kind", s.light.kind, LIGHT_KINDS)
+    _check_parameters(src, "light", s.light)
+    _choice(src, "material.model", s.material.model, MODELS)
+    _choice(src, "material.interp", s.material.interp, INTERPS)
+    _check_parameters(src, "material", s.material)
+
+
+_ROWS = {(p.section, p.field): p for p in PARAMETERS}  # the table's rows by where a Scene keeps them
+_RANGE = {"unit": (0.0, 1.0), "positive": (0.0, math.inf)}  # a positive one may be 0 in a scene
+
+
+def _check_parameters(src: str, name: str, section) -> None:
+    """Check the fields of ``section`` (a Light or Material, called ``name``) that the table of
+    parameters has, in field order, by their shape and bound."""
+    for f in dataclasses.fields(section):
+        p, value = _ROWS.get((name, f.name)), getattr(section, f.name)
+        if p is None or (value is None and f.default is None):  # None: the default that `read` gives
+            continue
+        key = f"{name}.{f.name}"
+        lo, hi = _RANGE.get(p.bound, (-math.inf, math.inf))
+        if not p.shape:
+            _num(src, key, value, lo, hi)
+            continue
+        vec = _vec(src, key, value, p.shape[0], lo, hi)
+        if p.bound == "direction" and np.linalg.norm(vec) == 0:
+            _fail(src, key, "a non-zero direction", value)
 
 
 # --- reading TOML ---------------------------------------------------------------------------
@@ -377,19 +388,22 @@ def scene_to_dict(scene: Scene, mesh: dict | None = None) -> dict:
     spec = dict(mesh or scene.mesh_spec or {})
     if not spec:
         raise InputError(f"{scene.source}: expected a scene read from a file or a mesh source to save, got neither")
-    c, li, m = scene.camera, scene.light, scene.material
+    c = scene.camera
     fl = lambda v: [float(x) for x in v]  # noqa: E731
-    material = {"model": m.model, "interp": m.interp, "color": fl(m.color), "ambient": fl(m.ambient_rgb),
-                "shininess": float(m.shininess), "k": float(m.k), "toon_thresholds": fl(m.toon_thresholds),
-                "toon_levels": fl(m.toon_levels)}
+
+    def section(name, obj):  # the parameters as the shading reads them (ambient: ambient_rgb)
+        rows = ((f.name, _ROWS.get((name, f.name))) for f in dataclasses.fields(obj))
+        return {k: getattr(obj, k) if p is None else (fl if p.shape else float)(getattr(obj, p.read or p.field))
+                for k, p in rows}
+
     return {
         "size": [int(scene.width), int(scene.height)],
         "background": fl(scene.background),
         "mesh": {**spec, "translate": fl(scene.translate), "rotate_deg": fl(scene.rotate_deg), "scale": float(scene.scale)},
         "camera": {"eye": fl(c.eye), "target": fl(c.target), "up": fl(c.up), "fovy_deg": float(c.fovy_deg),
                    "near": float(c.near), "far": float(c.far)},
-        "light": {"kind": li.kind, "direction": fl(li.direction), "position": fl(li.position)},
-        "material": material,
+        "light": section("light", scene.light),
+        "material": section("material", scene.material),
     }
 
 
