@@ -3,8 +3,9 @@
 Each `Parameter` says what it is (name, shape), how a fit keeps it in bounds, which reflection
 models and light kinds read it, whether `difflight.fit` may move it, and which field of a
 `difflight.Scene` it is read from. A new parameter is one row here (and the shader and model
-that read it); `PARAM_NAMES`, `FITTABLE`, `BOUNDS`, `Scene.device`, the fit's checks and the
-landscape's names all follow.
+that read it, and its field in `difflight.Material` or `difflight.Light`); `PARAM_NAMES`,
+`FITTABLE`, `BOUNDS`, `difflight.params_of`, the scene's validation and TOML, the fit's checks
+and start values and the landscape's names all follow.
 
 Bounds are kept by reparametrization (`to_unconstrained`, `from_unconstrained`): ``unit`` in
 (0, 1) through a sigmoid, ``positive`` through exp, ``direction`` as a unit vector ``u / |u|``
