@@ -67,7 +67,7 @@ class Draw:
         m = scene.material
         self.scene, self.float32 = scene, float32
         self._ctx = ctx
-        self._prog = _program(m.model, m.interp, scene.light.kind)
+        self._prog = _program(*scene.shading)
         self._uniforms = self._uniform_bytes(None)  # the scene's own, written on every call
         self._objects: list = []  # released in reverse order of making
         try:

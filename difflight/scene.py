@@ -45,6 +45,7 @@ import os
 import tomllib
 import warnings
 from importlib import resources
+from typing import NamedTuple
 
 import jax
 import numpy as np
@@ -53,20 +54,25 @@ from . import camera as cam
 from .errors import InputError, outside_stacklevel
 from .interpolate import INTERPS
 from .mesh import BUILTINS, Mesh, builtin, load_mesh
-from .reflect import MODELS
+from .parameters import PARAMETERS, scene_values
+from .reflect import LIGHT_KINDS, MODELS
 
-LIGHT_KINDS = ("directional", "point")
 PRESETS = ("ex11_01", "ex11_02")
 MAX_SIZE = 8192
 
 
 def default_ambient(model: str) -> tuple[float, float, float]:
-    """The lecture's ambient: 0.1 for Phong and Blinn (11.2), 0 for the others."""
+    """The lecture's ambient for the reflection model ``model``: 0.1 for Phong and Blinn (11.2),
+    0 for the others."""
     return (0.1, 0.1, 0.1) if model in ("phong", "blinn") else (0.0, 0.0, 0.0)
 
 
 @dataclasses.dataclass(frozen=True)
 class Camera:
+    """The camera, world space, as the scene file's [camera] (glMatrix ``lookAt`` and
+    ``perspective``): eye, target, up (3,) each; fovy_deg: the vertical field of view in degrees,
+    in (0, 180); near, far: the clip distances, 0 < near < far."""
+
     eye: tuple = (0.0, 0.0, 4.0)
     target: tuple = (0.0, 0.0, 0.0)
     up: tuple = (0.0, 1.0, 0.0)
@@ -77,6 +83,9 @@ class Camera:
 
 @dataclasses.dataclass(frozen=True)
 class Light:
+    """The light, world space: kind ``"directional"`` (reads direction) or ``"point"`` (reads
+    position), each a (3,) tuple."""
+
     kind: str = "directional"
     direction: tuple = (2.0, -1.0, -1.0)  # the way the light travels (world space)
     position: tuple = (2.0, 2.0, 2.0)  # a point light's location (world space)
@@ -84,6 +93,10 @@ class Light:
 
 @dataclasses.dataclass(frozen=True)
 class Material:
+    """The material: model (one of `MODELS`), interp (one of `difflight.INTERPS`), and the
+    parameters the models read (`difflight.parameters.PARAMETERS`): color and ambient (3,) in
+    [0, 1], shininess >= 0, k in [0, 1], toon_thresholds (3,) and toon_levels (4,) in [0, 1]."""
+
     model: str = "phong"
     interp: str = "phong"
     color: tuple = (0.8, 0.3, 0.2)
@@ -95,7 +108,25 @@ class Material:
 
     @property
     def ambient_rgb(self) -> tuple[float, float, float]:
+        """The ambient colour the shading reads: ``ambient``, or the model's default (`default_ambient`)."""
         return default_ambient(self.model) if self.ambient is None else self.ambient
+
+
+class ShadingConfig(NamedTuple):
+    """Which shader a scene runs: the reflection model, the interpolation and the light kind.
+
+    Hashable, so that it is a static argument of a compiled function; `Scene.shading` (or
+    ``ShadingConfig.of(scene)``) makes it from a scene.
+    """
+
+    model: str  # one of `difflight.MODELS`
+    interp: str  # one of `difflight.INTERPS`
+    light: str  # one of `LIGHT_KINDS`
+
+    @classmethod
+    def of(cls, scene: "Scene") -> "ShadingConfig":
+        """The scene's configuration, `Scene.shading`."""
+        return scene.shading
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -105,7 +136,15 @@ def _frozen(a: np.ndarray) -> np.ndarray:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Scene:
-    """One frame: mesh, transform, camera, light, material, image size ``(width, height)``."""
+    """One frame: mesh, transform, camera, light, material, image size ``(width, height)``.
+
+    mesh: a `Mesh` (object space). size: (width, height) in pixels, each in [1, `MAX_SIZE`].
+    background: the clear colour, (3,) in [0, 1]. translate, rotate_deg (degrees about x, then
+    y, then z), scale (> 0): the model transform ``T Rz Ry Rx S``. camera, light, material: as
+    their classes say. source: the name messages give the scene (its file). mesh_spec: the
+    [mesh] table it came from, which `save_scene` writes back. Validated on construction
+    (`validate`): a bad field raises `InputError`.
+    """
 
     mesh: Mesh
     size: tuple[int, int] = (320, 200)
@@ -164,19 +203,18 @@ class Scene:
         """What the renderer reads, as JAX arrays, transferred once: the matrices (``mv``,
         ``projection``, ``normal``, ``view``), the ``background``, and ``params``, the material
         and light as `difflight.params_of` gives them."""
-        m, li = self.material, self.light
-        params = {"color": m.color, "ambient": m.ambient_rgb, "shininess": m.shininess, "k": m.k,
-                  "toon_levels": m.toon_levels, "toon_thresholds": m.toon_thresholds}
-        if li.kind == "directional":
-            params["light_direction"] = li.direction
-        else:
-            params["light_position"] = li.position
         return jax.device_put({"mv": self.mv_matrix, "projection": self.projection, "normal": self.normal_matrix,
                                "view": self.view_matrix, "background": np.asarray(self.background, np.float32),
-                               "params": {k: np.asarray(v, np.float32) for k, v in params.items()}})
+                               "params": scene_values(self)})
+
+    @property
+    def shading(self) -> "ShadingConfig":
+        """The static part of shading this scene: (model, interp, light kind)."""
+        return ShadingConfig(self.material.model, self.material.interp, self.light.kind)
 
     def with_overrides(self, **kw) -> "Scene":
-        """A copy with material fields (model, interp, color, ...) or ``size`` replaced."""
+        """A copy with material fields (model, interp, color, ...) or the scene's own (``size``,
+        ``background`` ...) replaced, given by keyword; validated as any `Scene`."""
         mat_fields = {f.name for f in dataclasses.fields(Material)}
         mat = {k: v for k, v in kw.items() if k in mat_fields}
         rest = {k: v for k, v in kw.items() if k not in mat_fields}
@@ -222,7 +260,7 @@ def _choice(src, key, value, options) -> str:
 
 
 def validate(s: Scene) -> None:
-    """Check every field of a scene; raise `InputError` naming the first bad one."""
+    """Check every field of the `Scene` ``s``; raise `InputError` naming the first bad one."""
     src = s.source
     if not isinstance(s.mesh, Mesh):
         _fail(src, "mesh", "a difflight Mesh", type(s.mesh).__name__)
@@ -248,21 +286,32 @@ def validate(s: Scene) -> None:
     far = _num(src, "camera.far", c.far, 0.0, lo_open=True)
     if not far > near:
         _fail(src, "camera.far", f"a number greater than camera.near ({near:g})", c.far)
-    li = s.light
-    _choice(src, "light.kind", li.kind, LIGHT_KINDS)
-    if np.linalg.norm(_vec(src, "light.direction", li.direction, 3)) == 0:
-        _fail(src, "light.direction", "a non-zero direction", li.direction)
-    _vec(src, "light.position", li.position, 3)
-    m = s.material
-    _choice(src, "material.model", m.model, MODELS)
-    _choice(src, "material.interp", m.interp, INTERPS)
-    _vec(src, "material.color", m.color, 3, 0.0, 1.0)
-    if m.ambient is not None:
-        _vec(src, "material.ambient", m.ambient, 3, 0.0, 1.0)
-    _num(src, "material.shininess", m.shininess, 0.0)
-    _num(src, "material.k", m.k, 0.0, 1.0)
-    _vec(src, "material.toon_thresholds", m.toon_thresholds, 3, 0.0, 1.0)
-    _vec(src, "material.toon_levels", m.toon_levels, 4, 0.0, 1.0)
+    _choice(src, "light.kind", s.light.kind, LIGHT_KINDS)
+    _check_parameters(src, "light", s.light)
+    _choice(src, "material.model", s.material.model, MODELS)
+    _choice(src, "material.interp", s.material.interp, INTERPS)
+    _check_parameters(src, "material", s.material)
+
+
+_ROWS = {(p.section, p.field): p for p in PARAMETERS}  # the table's rows by where a Scene keeps them
+_RANGE = {"unit": (0.0, 1.0), "positive": (0.0, math.inf)}  # a positive one may be 0 in a scene
+
+
+def _check_parameters(src: str, name: str, section) -> None:
+    """Check the fields of ``section`` (a Light or Material, called ``name``) that the table of
+    parameters has, in field order, by their shape and bound."""
+    for f in dataclasses.fields(section):
+        p, value = _ROWS.get((name, f.name)), getattr(section, f.name)
+        if p is None or (value is None and f.default is None):  # None: the default that `read` gives
+            continue
+        key = f"{name}.{f.name}"
+        lo, hi = _RANGE.get(p.bound, (-math.inf, math.inf))
+        if not p.shape:
+            _num(src, key, value, lo, hi)
+            continue
+        vec = _vec(src, key, value, p.shape[0], lo, hi)
+        if p.bound == "direction" and np.linalg.norm(vec) == 0:
+            _fail(src, key, "a non-zero direction", value)
 
 
 # --- reading TOML ---------------------------------------------------------------------------
@@ -276,7 +325,11 @@ def _section_keys(cls) -> set[str]:
 
 
 def scene_from_dict(doc: dict, source: str = "<scene>", base_dir: str = ".") -> Scene:
-    """Build and validate a `Scene` from a parsed TOML document."""
+    """Build and validate a `Scene` from a parsed TOML document ``doc`` (the module's format).
+
+    source: the name messages give it (the file's). base_dir: the folder a relative
+    ``mesh.path`` is read from. Unknown keys give one warning naming them.
+    """
     unknown = [k for k in doc if k not in _TOP]
     for sec, allowed in (("mesh", _MESH), ("camera", _section_keys(Camera)), ("light", _section_keys(Light)),
                          ("material", _section_keys(Material))):
@@ -335,24 +388,28 @@ def scene_to_dict(scene: Scene, mesh: dict | None = None) -> dict:
     spec = dict(mesh or scene.mesh_spec or {})
     if not spec:
         raise InputError(f"{scene.source}: expected a scene read from a file or a mesh source to save, got neither")
-    c, li, m = scene.camera, scene.light, scene.material
+    c = scene.camera
     fl = lambda v: [float(x) for x in v]  # noqa: E731
-    material = {"model": m.model, "interp": m.interp, "color": fl(m.color), "ambient": fl(m.ambient_rgb),
-                "shininess": float(m.shininess), "k": float(m.k), "toon_thresholds": fl(m.toon_thresholds),
-                "toon_levels": fl(m.toon_levels)}
+
+    def section(name, obj):  # the parameters as the shading reads them (ambient: ambient_rgb)
+        rows = ((f.name, _ROWS.get((name, f.name))) for f in dataclasses.fields(obj))
+        return {k: getattr(obj, k) if p is None else (fl if p.shape else float)(getattr(obj, p.read or p.field))
+                for k, p in rows}
+
     return {
         "size": [int(scene.width), int(scene.height)],
         "background": fl(scene.background),
         "mesh": {**spec, "translate": fl(scene.translate), "rotate_deg": fl(scene.rotate_deg), "scale": float(scene.scale)},
         "camera": {"eye": fl(c.eye), "target": fl(c.target), "up": fl(c.up), "fovy_deg": float(c.fovy_deg),
                    "near": float(c.near), "far": float(c.far)},
-        "light": {"kind": li.kind, "direction": fl(li.direction), "position": fl(li.position)},
-        "material": material,
+        "light": section("light", scene.light),
+        "material": section("material", scene.material),
     }
 
 
 def save_scene(scene: Scene, path: str | os.PathLike, mesh: dict | None = None) -> str:
-    """Write the scene as a TOML file (atomically) that `load_scene` reads back to the same scene."""
+    """Write the `Scene` ``scene`` to ``path`` as a TOML file (atomically) that `load_scene` reads
+    back to the same scene; returns the path. mesh: as `scene_to_dict`."""
     import tomli_w
 
     text = tomli_w.dumps(scene_to_dict(scene, mesh))
@@ -365,7 +422,8 @@ def save_scene(scene: Scene, path: str | os.PathLike, mesh: dict | None = None) 
 
 
 def load_scene(path: str | os.PathLike) -> Scene:
-    """Read and validate a scene TOML file, or a preset by name (``ex11_01``, ``ex11_02``)."""
+    """Read and validate the scene TOML file at ``path``, or a preset by name (``ex11_01``,
+    ``ex11_02``). Raises `InputError` for a missing file, bad TOML or a bad field."""
     path = os.fspath(path)
     if path in PRESETS:
         return preset(path)
