@@ -27,7 +27,10 @@ def perspective(fovy: float, aspect: float, near: float, far: float) -> np.ndarr
 
 
 def look_at(eye, target, up) -> np.ndarray:
-    """glMatrix ``mat4.lookAt(eye, center, up)``: the world-to-eye (view) matrix."""
+    """glMatrix ``mat4.lookAt(eye, center, up)``: the (4, 4) world-to-eye (view) matrix.
+
+    eye: (3,) the camera's position; target: (3,) the point it looks at (glMatrix's ``center``);
+    up: (3,) the world direction that is up in the image."""
     eye, target, up = (np.asarray(a, np.float64) for a in (eye, target, up))
     z = eye - target
     z = z / np.linalg.norm(z)
@@ -50,7 +53,10 @@ def rotation(axis: int, degrees: float) -> np.ndarray:
 
 
 def model_matrix(translate=(0.0, 0.0, 0.0), rotate_deg=(0.0, 0.0, 0.0), scale=1.0) -> np.ndarray:
-    """``M = T Rz Ry Rx S``: scale, then rotate about x, then y, then z, then translate."""
+    """``M = T Rz Ry Rx S``: scale, then rotate about x, then y, then z, then translate.
+
+    translate: (3,); rotate_deg: (3,) the angles about x, y and z in degrees; scale: a number or
+    (3,) per axis. Returns (4, 4) float64."""
     t = np.eye(4)
     t[:3, 3] = translate
     s = np.diag([*np.broadcast_to(np.asarray(scale, np.float64), (3,)), 1.0])

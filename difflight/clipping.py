@@ -27,7 +27,9 @@ from .xla import jit
 
 @jit
 def clip_positions(vertices, mv, proj):
-    """(V, 3) object-space positions -> (V, 4) clip space, ``uPMatrix * (uMVMatrix * vec4(p, 1))``."""
+    """(V, 3) object-space positions -> (V, 4) clip space, ``uPMatrix * (uMVMatrix * vec4(p, 1))``.
+
+    vertices: (V, 3) float32; mv: (4, 4) the model-view matrix; proj: (4, 4) the projection."""
     v = jnp.concatenate([vertices, jnp.ones_like(vertices[:, :1])], axis=1)
     return mat_vec(proj, mat_vec(mv, v))
 

@@ -54,7 +54,9 @@ def _unorm8(x):
 
 
 def to_unorm8(image) -> np.ndarray:
-    """(H, W, C) float in [0, 1] -> uint8 by clamping and rounding to nearest (half to even), ``round(255 x)``."""
+    """(H, W, C) float in [0, 1] -> uint8 by clamping and rounding to nearest (half to even), ``round(255 x)``.
+
+    image: (H, W, C) floats, as `difflight.render` gives them."""
     return np.array(_unorm8(jnp.asarray(image)))  # a writable copy, as numpy callers expect
 
 
@@ -67,7 +69,9 @@ def _first_line(exc: Exception) -> str:
 
 
 def write_png(path: str | os.PathLike, image) -> str:
-    """Write (H, W, 3|4) uint8 (or float in [0, 1]) as PNG, atomically: no half-written file."""
+    """Write (H, W, 3|4) uint8 (or float in [0, 1]) as PNG, atomically: no half-written file.
+
+    path: the file to write; image: the pixels, top row first. Returns the path written."""
     import imageio.v3 as iio
 
     arr = np.asarray(image)
@@ -96,7 +100,8 @@ def write_png(path: str | os.PathLike, image) -> str:
 def read_png(path: str | os.PathLike) -> np.ndarray:
     """Read an image as (H, W, 3) or (H, W, 4) uint8, top row first.
 
-    Grey images become RGB; 16-bit images are scaled to 8 bits (rounding to nearest).
+    path: a PNG file; anything else raises `InputError` naming it. Grey images become RGB;
+    16-bit images are scaled to 8 bits (rounding to nearest).
     """
     import imageio.v3 as iio
 

@@ -192,7 +192,10 @@ def to_pixels(values, ps: PixelSetup, shape, fill=0.0):
 
 def interpolate_attribute(attr, faces, frags: Fragments):
     """(V, C) per-vertex attribute -> (H, W, C) at each pixel (GL row order), as the driver
-    interpolates a varying; 0 where nothing was drawn."""
+    interpolates a varying; 0 where nothing was drawn.
+
+    attr: (V, C) float32 values per vertex; faces: (F, 3) int32 the mesh's triangles; frags: the
+    `Fragments` that `rasterize` gave for them."""
     ps = pixel_setup(frags, jax.device_put(fragment_list(frags, np.asarray(faces))))
     return to_pixels(interpolate_corners(ps, lambda t: attr[faces[t]], faces.shape[0]), ps, frags.mask.shape)
 

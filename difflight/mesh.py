@@ -34,6 +34,7 @@ class Mesh:
 
     vertices: (V, 3) float32 positions. faces: (F, 3) int32 vertex indices, counter-clockwise
     seen from outside. normals: (V, 3) float32 unit vertex normals (zero where undefined).
+    name: what messages call it (the file's name, or the built-in's).
     """
 
     vertices: np.ndarray
@@ -82,6 +83,9 @@ def lecture_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 def make_mesh(vertices, faces, normals=None, name: str = "mesh") -> Mesh:
     """Validate arrays and build a `Mesh`; faces with a repeated index are dropped.
 
+    vertices: (V, 3) positions; faces: (F, 3) vertex indices, counter-clockwise seen from
+    outside; normals: (V, 3) vertex normals, or None for the lecture's rule (the normalized sum
+    of the face normals around each vertex); name: what messages call the mesh.
     Raises `InputError` for non-finite vertices, out-of-range indices, or no faces left.
     """
     v = np.asarray(vertices, dtype=np.float64)
@@ -138,7 +142,10 @@ def _check_stl(path: str) -> None:
 
 
 def load_mesh(path: str | os.PathLike) -> Mesh:
-    """Read a mesh file through trimesh, keeping its vertex order and its normals if it has any."""
+    """Read a mesh file through trimesh, keeping its vertex order and its normals if it has any.
+
+    path: an OBJ, PLY, STL, GLB/glTF or OFF file. A file that is not a readable mesh raises
+    `InputError` naming it."""
     import trimesh
 
     path = os.fspath(path)

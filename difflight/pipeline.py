@@ -36,7 +36,10 @@ def params_of(scene: Scene) -> dict:
 
 
 class Fixed(NamedTuple):
-    """What a renderer holds fixed: the geometry as the shading sees it, and the view."""
+    """What a renderer holds fixed: the geometry as the shading sees it, and the view.
+
+    surface: the per-pixel geometry of the scene's interpolation; light_matrix: (4, 4) world ->
+    eye; background: (3,) the clear colour."""
 
     surface: interp_mod.Surface  # the per-pixel geometry of the scene's interpolation (`interpolate.surface`)
     light_matrix: jax.Array  # (4, 4) world -> eye (uLightMatrix)

@@ -41,26 +41,38 @@ def lambert_term(N, L):
 
 
 def lambert(N, L, V, p):
-    """Lambert: ambient and diffuse (formula and arguments: the module's docstring)."""
+    """Lambert: ambient and diffuse, ``A + C d``.
+
+    N: (..., 3) unit normals; L: (..., 3) the light's direction of travel; V: (..., 3) unit
+    vectors towards the eye; p: the parameters (`difflight.params_of`). Returns (..., 3) colours."""
     return p["ambient"] + mul(p["color"], lambert_term(N, L)[..., None])
 
 
 def phong(N, L, V, p):
-    """Phong: Lambert plus a specular lobe about the reflected light (see the module's docstring)."""
+    """Phong: Lambert plus a specular lobe about the reflected light.
+
+    N: (..., 3) unit normals; L: (..., 3) the light's direction of travel; V: (..., 3) unit
+    vectors towards the eye; p: the parameters (`difflight.params_of`). Returns (..., 3) colours."""
     d = lambert_term(N, L)
     spec = safe_pow(jnp.maximum(dot(reflect(L, N), V), 0.0), p["shininess"])
     return (p["ambient"] + mul(p["color"], d[..., None])) + mul(p["color"], spec[..., None])
 
 
 def blinn(N, L, V, p):
-    """Blinn-Phong: Lambert plus a specular lobe about the half vector (see the module's docstring)."""
+    """Blinn-Phong: Lambert plus a specular lobe about the half vector.
+
+    N: (..., 3) unit normals; L: (..., 3) the light's direction of travel; V: (..., 3) unit
+    vectors towards the eye; p: the parameters (`difflight.params_of`). Returns (..., 3) colours."""
     d = lambert_term(N, L)
     spec = safe_pow(jnp.maximum(dot(normalize(-L + V), N), 0.0), p["shininess"])
     return (p["ambient"] + mul(p["color"], d[..., None])) + mul(p["color"], spec[..., None])
 
 
 def toon(N, L, V, p):
-    """Toon: the Lambert term quantized to levels by thresholds (see the module's docstring)."""
+    """Toon: the Lambert term quantized to levels by thresholds.
+
+    N: (..., 3) unit normals; L: (..., 3) the light's direction of travel; V: (..., 3) unit
+    vectors towards the eye; p: the parameters (`difflight.params_of`). Returns (..., 3) colours."""
     d = lambert_term(N, L)[..., None]
     t, lv = p["toon_thresholds"], p["toon_levels"]
     level = jnp.where(d > t[0], lv[0], jnp.where(d > t[1], lv[1], jnp.where(d > t[2], lv[2], lv[3])))
@@ -68,7 +80,10 @@ def toon(N, L, V, p):
 
 
 def minnaert(N, L, V, p):
-    """Minnaert, with the exponent parameter ``k`` (see the module's docstring)."""
+    """Minnaert, with the exponent parameter ``k``.
+
+    N: (..., 3) unit normals; L: (..., 3) the light's direction of travel; V: (..., 3) unit
+    vectors towards the eye; p: the parameters (`difflight.params_of`). Returns (..., 3) colours."""
     d = lambert_term(N, L)
     k = p["k"]
     p1 = safe_pow(d, 1.0 + k)

@@ -438,7 +438,9 @@ def load_scene(path: str | os.PathLike) -> Scene:
 
 
 def preset(name: str) -> Scene:
-    """The lecture's pages as scenes: ``ex11_01`` (teapot, point light) or ``ex11_02`` (torus, directional)."""
+    """The lecture's pages as scenes: ``ex11_01`` (teapot, point light) or ``ex11_02`` (torus, directional).
+
+    name: the preset's name; anything else raises `InputError`."""
     if name not in PRESETS:
         raise InputError(f"preset: expected one of {', '.join(PRESETS)}, got {name!r}")
     text = resources.files("difflight").joinpath(f"scenes/{name}.toml").read_text()
