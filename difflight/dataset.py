@@ -1,9 +1,10 @@
 """Fitting a whole dataset (``data_gen``'s layout) in batches, over the JAX devices present.
 
 Samples that share a mesh, size, camera, model, interpolation and light kind form a group: the
-group is rasterized once and all its targets are fitted by one compiled, ``vmap``-ed solve
-(`difflight.fitting.solve_batch`). The batch axis is sharded over the devices present
-(``jax.sharding``), so on a machine with several devices (or several CPU devices through
+group is rasterized once and all its targets are fitted by one compiled solve
+(`difflight.fitting.solve_batch` over the devices, one fit per device at a time: `_solve_rows`).
+Its device axis is sharded over the devices present (``jax.sharding``), so on a machine with
+several devices (or several CPU devices through
 ``XLA_FLAGS=--xla_force_host_platform_device_count=N``) each device fits its share. On several
 hosts, call ``jax.distributed.initialize()`` first in each process; ``jax.devices()`` then
 lists every host's devices and the same code shards over all of them.
@@ -17,7 +18,6 @@ import os
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
@@ -27,6 +27,7 @@ from .fitting import _check_names, _target_and_mask, _to_u, solve_batch
 from .image import read_png
 from .pipeline import fixed_of, params_of
 from .scene import Material, load_scene
+from .xla import jit
 
 DEFAULT_FIT = {"lambert": ["color"], "phong": ["color", "shininess"], "blinn": ["color", "shininess"],
                "toon": ["color"], "minnaert": ["color", "k"]}
@@ -64,6 +65,27 @@ def _group_key(scene, names):
             scene.size, scene.camera, scene.translate, scene.rotate_deg, scene.scale, scene.background)
 
 
+@jit(static_argnums=(0, 1, 2, 3, 4, 5))
+def _solve_rows(cfg, names, solver, max_steps, rtol, atol, fixed, base, target, mask, u0):
+    """`solve_batch` on each row of (rows, devices, ...) arrays in turn, so that each device
+    solves one fit at a time: given several, LAPACK's batched QR (jaxlib 0.10.2, in each
+    Levenberg-Marquardt step) splits them into tasks for XLA's CPU thread pool and waits for them
+    on a thread of that pool; with every device waiting so, no thread is left to run the tasks."""
+    return jax.lax.map(lambda row: solve_batch(cfg, names, solver, max_steps, rtol, atol, fixed, *row),
+                       (base, target, mask, u0))
+
+
+def _stack(items: list, shard: NamedSharding):
+    """The samples ``items`` (pytrees of one shape) as (rows, devices, ...) arrays on ``shard``:
+    sample k in row k // devices, column k % devices; the last sample fills the last row."""
+    d = shard.mesh.size
+    rows = -(-len(items) // d)
+    idx = [min(k, len(items) - 1) for k in range(rows * d)]
+    return jax.tree_util.tree_map(
+        lambda *xs: jax.device_put(np.stack([np.asarray(xs[i]) for i in idx]).reshape(rows, d, *np.shape(xs[0])), shard),
+        *items)
+
+
 def fit_dataset(root: str, fit: list[str] | None = None, solver: str = "lm", max_steps: int = 256,
                 rtol: float = 1e-4, atol: float = 1e-6, target: str = "target_gl", devices=None) -> dict:
     """Fit every sample of a dataset; returns {"samples": [...], "devices": n, "seconds": t}.
@@ -82,7 +104,7 @@ def fit_dataset(root: str, fit: list[str] | None = None, solver: str = "lm", max
         names = _check_names(true, fit or DEFAULT_FIT[true.material.model])
         groups.setdefault(_group_key(true, names), []).append((entry, true, names))
     mesh = Mesh(np.array(devices), ("batch",))
-    shard = NamedSharding(mesh, PartitionSpec("batch"))
+    shard = NamedSharding(mesh, PartitionSpec(None, "batch"))  # (rows, devices, ...): one column a device
     out = []
     for members in groups.values():
         entries, trues, names = [m[0] for m in members], [m[1] for m in members], members[0][2]
@@ -98,22 +120,15 @@ def fit_dataset(root: str, fit: list[str] | None = None, solver: str = "lm", max
             tgts.append(tf)
             masks.append(m.astype(np.float32))
             u0s.append({n: _to_u(n, base[n]) for n in names})
-        n = len(entries)
-        pad = (-n) % len(devices)  # the batch axis must split evenly over the devices
-        idx = list(range(n)) + [n - 1] * pad
-
-        def stack(items):
-            return jax.tree_util.tree_map(lambda *xs: jax.device_put(jnp.stack([xs[i] for i in idx]), shard), *items)
-
-        natural, result, steps, rss = solve_batch(cfg, tuple(names), solver, max_steps, rtol, atol, fixed,
-                                                stack(bases), stack(tgts), stack(masks), stack(u0s))
+        natural, result, steps, rss = _solve_rows(cfg, tuple(names), solver, max_steps, rtol, atol, fixed,
+                                                  *(_stack(x, shard) for x in (bases, tgts, masks, u0s)))
         ok = result == optx.RESULTS.successful
         if jax.process_count() > 1:  # several hosts: gather every host's shards (untested here: one host)
             from jax.experimental import multihost_utils
 
             natural, steps, rss, ok = multihost_utils.process_allgather((natural, steps, rss, ok), tiled=True)
-        natural, steps, rss, ok = jax.device_get((natural, steps, rss, ok))
-        ok = np.asarray(ok)
+        natural, steps, rss, ok = jax.tree_util.tree_map(lambda x: np.asarray(x).reshape(-1, *np.shape(x)[2:]),
+                                                         jax.device_get((natural, steps, rss, ok)))
         for k, (e, t) in enumerate(zip(entries, trues)):
             nobs = float(masks[k].sum()) * 3
             out.append({
