@@ -115,13 +115,14 @@ class Material:
 class ShadingConfig(NamedTuple):
     """Which shader a scene runs: the reflection model, the interpolation and the light kind.
 
-    Hashable, so that it is a static argument of a compiled function; `Scene.shading` (or
+    model: one of `difflight.MODELS`; interp: one of `difflight.INTERPS`; light: one of
+    `difflight.LIGHT_KINDS`. Hashable, so that it is a static argument of a compiled function; `Scene.shading` (or
     ``ShadingConfig.of(scene)``) makes it from a scene.
     """
 
-    model: str  # one of `difflight.MODELS`
-    interp: str  # one of `difflight.INTERPS`
-    light: str  # one of `LIGHT_KINDS`
+    model: str
+    interp: str
+    light: str
 
     @classmethod
     def of(cls, scene: "Scene") -> "ShadingConfig":

@@ -23,7 +23,7 @@ def test_the_lists_of_names_are_the_tables():
     names = tuple(p.name for p in PARAMETERS)
     assert len(set(names)) == len(names)
     assert set(OTHER) == set(names)  # a new row needs a value here, so that the test below reads it
-    assert parameters.PARAM_NAMES == pipeline.PARAM_NAMES == dl.PARAM_NAMES == names
+    assert parameters.PARAM_NAMES == pipeline.PARAM_NAMES == dl.ops.PARAM_NAMES == names
     fittable = tuple(p.name for p in PARAMETERS if p.fittable)
     assert parameters.FITTABLE == fitting.FITTABLE == dl.FITTABLE == fittable
     assert parameters.BOUNDS == {p.name: p.bound for p in PARAMETERS if p.fittable}
