@@ -2,6 +2,7 @@
 # One-step set-up and run on a fresh Debian machine (as root, or with sudo):
 #   ./run.sh demo [-o DIR]   renders the demo contact sheet and prints its path
 #   ./run.sh test [ARGS]     runs the test suite (pytest ARGS)
+#   ./run.sh lint            ruff check and ruff format --check (the style pyproject.toml sets)
 #   ./run.sh difflight ...   any difflight command
 # It installs the Debian packages the GL reference (Mesa llvmpipe through EGL) and the browser
 # page need, creates .venv with difflight and its extras, then runs the command. Re-running
@@ -38,6 +39,7 @@ cmd=${1:-demo}; shift || true
 case "$cmd" in
   demo) exec .venv/bin/difflight demo "$@" ;;
   test) exec .venv/bin/python -m pytest "$@" ;;
+  lint) .venv/bin/ruff check . && exec .venv/bin/ruff format --check . ;;
   difflight) exec .venv/bin/difflight "$@" ;;
-  *) echo "run.sh: expected demo, test or difflight, got '$cmd'" >&2; exit 2 ;;
+  *) echo "run.sh: expected demo, test, lint or difflight, got '$cmd'" >&2; exit 2 ;;
 esac

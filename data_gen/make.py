@@ -176,26 +176,46 @@ def draw_params(rng: np.random.Generator, n: int, models, interps) -> list[dict]
         d = d / np.linalg.norm(d)
         pos = LECTURE_POSITION + rng.normal(scale=POSITION_SIGMA, size=3)
         model = models[i % len(models)]
-        params = {"color": [_r(c) for c in color], "shininess": _r(shininess), "k": _r(k),
-                  "ambient": [_r(a) for a in default_ambient(model)]}
+        params = {
+            "color": [_r(c) for c in color],
+            "shininess": _r(shininess),
+            "k": _r(k),
+            "ambient": [_r(a) for a in default_ambient(model)],
+        }
         if point:
             params["light_position"] = [_r(x) for x in pos]
         else:
             params["light_direction"] = [_r(x) for x in d]
-        out.append({"model": model, "interp": interps[(i // len(models)) % len(interps)],
-                    "light": "point" if point else "directional", "params": params})
+        out.append(
+            {
+                "model": model,
+                "interp": interps[(i // len(models)) % len(interps)],
+                "light": "point" if point else "directional",
+                "params": params,
+            }
+        )
     return out
 
 
 def make_scene(sample: dict, mesh, size) -> dl.Scene:
     """The true scene of one sample."""
     p = sample["params"]
-    light = (dl.Light(kind="point", position=tuple(p["light_position"])) if sample["light"] == "point"
-             else dl.Light(kind="directional", direction=tuple(p["light_direction"])))
-    material = dl.Material(model=sample["model"], interp=sample["interp"], color=tuple(p["color"]),
-                           ambient=tuple(p["ambient"]), shininess=p["shininess"], k=p["k"])
-    return dl.Scene(mesh=mesh, size=tuple(size), camera=dl.Camera(eye=EYE), light=light, material=material,
-                    source="data_gen")
+    light = (
+        dl.Light(kind="point", position=tuple(p["light_position"]))
+        if sample["light"] == "point"
+        else dl.Light(kind="directional", direction=tuple(p["light_direction"]))
+    )
+    material = dl.Material(
+        model=sample["model"],
+        interp=sample["interp"],
+        color=tuple(p["color"]),
+        ambient=tuple(p["ambient"]),
+        shininess=p["shininess"],
+        k=p["k"],
+    )
+    return dl.Scene(
+        mesh=mesh, size=tuple(size), camera=dl.Camera(eye=EYE), light=light, material=material, source="data_gen"
+    )
 
 
 def gl_target(reference, scene: dl.Scene, sigma: float, rng: np.random.Generator) -> np.ndarray:
@@ -233,9 +253,11 @@ def check_out(out: str, force: bool) -> None:
     if os.path.isdir(out):
         entries = sorted(os.listdir(out))
         if entries and not force and not _is_dataset(out, entries):
-            raise InputError(f"--out {out}: expected a missing or empty folder or a previous dataset, got a folder "
-                             f"with other files ({', '.join(entries[:3])}{', ...' if len(entries) > 3 else ''}); "
-                             "use --force to write into it")
+            raise InputError(
+                f"--out {out}: expected a missing or empty folder or a previous dataset, got a folder "
+                f"with other files ({', '.join(entries[:3])}{', ...' if len(entries) > 3 else ''}); "
+                "use --force to write into it"
+            )
 
 
 def prepare_out(out: str) -> None:
@@ -301,7 +323,9 @@ def generate(args: argparse.Namespace) -> dict:
     prepare_out(args.out)
 
     entries = []
-    for i in tqdm(range(args.n), desc="data_gen", unit="sample", file=sys.stderr, disable=args.quiet, dynamic_ncols=True):
+    for i in tqdm(
+        range(args.n), desc="data_gen", unit="sample", file=sys.stderr, disable=args.quiet, dynamic_ncols=True
+    ):
         sid = f"sample_{i:05d}"
         d = os.path.join(args.out, sid)
         os.makedirs(d, exist_ok=True)
@@ -311,12 +335,28 @@ def generate(args: argparse.Namespace) -> dict:
         dl.save_scene(scene, os.path.join(d, "scene.toml"), mesh={"builtin": args.mesh})
         dl.write_png(os.path.join(d, "target_gl.png"), target_gl)
         dl.write_png(os.path.join(d, "target_difflight.png"), target_dl)
-        entries.append({"id": sid, "scene": f"{sid}/scene.toml", "target_gl": f"{sid}/target_gl.png",
-                        "target_difflight": f"{sid}/target_difflight.png", **samples[i]})
+        entries.append(
+            {
+                "id": sid,
+                "scene": f"{sid}/scene.toml",
+                "target_gl": f"{sid}/target_gl.png",
+                "target_difflight": f"{sid}/target_difflight.png",
+                **samples[i],
+            }
+        )
 
-    doc = {"version": VERSION, "seed": args.seed, "n": args.n, "noise": float(args.noise), "driver": driver,
-           "mesh": args.mesh, "size": [w, h], "models": list(args.models), "interps": list(args.interps),
-           "samples": entries}
+    doc = {
+        "version": VERSION,
+        "seed": args.seed,
+        "n": args.n,
+        "noise": float(args.noise),
+        "driver": driver,
+        "mesh": args.mesh,
+        "size": [w, h],
+        "models": list(args.models),
+        "interps": list(args.interps),
+        "samples": entries,
+    }
     write_manifest(args.out, doc)
     return doc
 

@@ -33,15 +33,41 @@ from .scene import Camera, Light, Material, Scene, load_scene, preset, save_scen
 
 __all__ = [
     # scenes and meshes
-    "Scene", "Camera", "Light", "Material", "load_scene", "save_scene", "preset", "scene_to_dict",
-    "Mesh", "builtin", "load_mesh", "make_mesh",
+    "Scene",
+    "Camera",
+    "Light",
+    "Material",
+    "load_scene",
+    "save_scene",
+    "preset",
+    "scene_to_dict",
+    "Mesh",
+    "builtin",
+    "load_mesh",
+    "make_mesh",
     # rendering
-    "render", "render_unorm8", "render_rgba", "renderer", "params_of", "coverage",
+    "render",
+    "render_unorm8",
+    "render_rgba",
+    "renderer",
+    "params_of",
+    "coverage",
     # fitting
-    "fit", "FitResult", "fit_dataset", "loss_landscape",
+    "fit",
+    "FitResult",
+    "fit_dataset",
+    "loss_landscape",
     # images
-    "read_png", "write_png", "to_unorm8",
+    "read_png",
+    "write_png",
+    "to_unorm8",
     # names
-    "MODELS", "INTERPS", "LIGHT_KINDS", "FITTABLE", "SOLVERS",
-    "InputError", "ops", "__version__",
+    "MODELS",
+    "INTERPS",
+    "LIGHT_KINDS",
+    "FITTABLE",
+    "SOLVERS",
+    "InputError",
+    "ops",
+    "__version__",
 ]

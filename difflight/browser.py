@@ -23,8 +23,15 @@ from .scene import Scene
 
 CHROMIUM = os.environ.get("DIFFLIGHT_CHROMIUM", "/usr/bin/chromium")
 # --use-gl=swiftshader and --use-angle=gl-egl both turn WebGL off here (DESIGN.md).
-CHROMIUM_ARGS = ("--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run")
+CHROMIUM_ARGS = (
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--no-sandbox",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+)
 
 
 class BrowserUnavailable(RuntimeError):
@@ -78,7 +85,9 @@ class Session:
         self.console: list[str] = []  # console errors and page errors, as text
         self.context = self.browser.new_context(viewport={"width": 1100, "height": 760}, device_scale_factor=1)
         self.page = self.context.new_page()
-        self.page.on("console", lambda m: m.type in ("error", "warning") and self.console.append(f"console.{m.type}: {m.text}"))
+        self.page.on(
+            "console", lambda m: m.type in ("error", "warning") and self.console.append(f"console.{m.type}: {m.text}")
+        )
         self.page.on("pageerror", lambda e: self.console.append(f"pageerror: {e}"))
         self.page.on("requestfailed", lambda r: self.console.append(f"requestfailed: {r.url}"))
         self.open(query)

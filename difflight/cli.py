@@ -150,7 +150,9 @@ def cmd_demo(args) -> int:
     try:
         os.makedirs(args.output, exist_ok=True)
     except OSError as exc:
-        raise InputError(f"output folder {args.output}: expected a folder or a path where one can be made, got {exc.strerror or exc}") from None
+        raise InputError(
+            f"output folder {args.output}: expected a folder or a path where one can be made, got {exc.strerror or exc}"
+        ) from None
     print(contact_sheet(args.output))
     return 0
 
@@ -190,8 +192,10 @@ def _parity(args, parity, driver, name) -> int:
         scene = _load(args)
         ours, ref = parity.pair(scene, driver)
         m = parity.compare(ours, ref)
-        print(f"mask_mismatch {m.mask_mismatch} ({m.mask_frac:.4%} of {m.pixels} pixels)  max_lsb {m.max_lsb}  "
-              f"exact_frac {m.exact_frac:.4f}  (covered in both: {m.covered})")
+        print(
+            f"mask_mismatch {m.mask_mismatch} ({m.mask_frac:.4%} of {m.pixels} pixels)  max_lsb {m.max_lsb}  "
+            f"exact_frac {m.exact_frac:.4f}  (covered in both: {m.covered})"
+        )
         if args.out:
             for path in parity.write_pair(args.out, ours, ref):
                 print(path)
@@ -204,11 +208,19 @@ def _parity(args, parity, driver, name) -> int:
 
     rows, summary = parity.run_matrix(cases, driver=driver)
     for case, m, fails in rows:
-        print(f"{case.name:58s} {m.mask_mismatch:5d} {m.max_lsb:7d} {m.exact_frac:7.4f}  {'FAIL ' + '; '.join(fails) if fails else 'ok'}")
-    print(f"summary: {summary['scenes']} scenes, {summary['failed']} failed; mask 0 on {summary['mask_zero_scenes']:.1%} of scenes "
-          f"(need >= {parity.MASK_ZERO_SCENES_MIN:.0%}); max mask fraction {summary['max_mask_frac']:.4%}; "
-          f"max_lsb (non-toon) {summary['max_lsb_non_toon']}; toon over 1 LSB at most {summary['max_toon_over1']:.3%}; "
-          f"exact_frac min {summary['min_exact_frac']:.4f} mean {summary['mean_exact_frac']:.4f}; {summary['seconds']:.0f} s")
+        print(
+            f"{case.name:58s} {m.mask_mismatch:5d} {m.max_lsb:7d} {m.exact_frac:7.4f}  "
+            + ("FAIL " + "; ".join(fails) if fails else "ok")
+        )
+    print(
+        f"summary: {summary['scenes']} scenes, {summary['failed']} failed; "
+        f"mask 0 on {summary['mask_zero_scenes']:.1%} of scenes "
+        f"(need >= {parity.MASK_ZERO_SCENES_MIN:.0%}); max mask fraction {summary['max_mask_frac']:.4%}; "
+        f"max_lsb (non-toon) {summary['max_lsb_non_toon']}; "
+        f"toon over 1 LSB at most {summary['max_toon_over1']:.3%}; "
+        f"exact_frac min {summary['min_exact_frac']:.4f} mean {summary['mean_exact_frac']:.4f}; "
+        f"{summary['seconds']:.0f} s"
+    )
     return 1 if summary["failed"] or not summary["mask_zero_ok"] else 0
 
 
@@ -271,8 +283,10 @@ def cmd_landscape(args) -> int:
     steps = args.steps or (200 if len(params) == 1 else 40)
     if not 2 <= steps <= 100_000:
         raise InputError(f"--steps: expected an integer in [2, 100000], got {steps}")
-    axes = [ls.grid(*ls.parse_range(r, args.log and k == len(params) - 1), steps, args.log and k == len(params) - 1)
-            for k, r in enumerate(ranges)]
+    axes = [
+        ls.grid(*ls.parse_range(r, args.log and k == len(params) - 1), steps, args.log and k == len(params) - 1)
+        for k, r in enumerate(ranges)
+    ]
     true = None
     if args.true is not None:
         true = _floats(args.true, len(params), "true") if len(params) > 1 else (float(args.true),)
@@ -303,8 +317,15 @@ def cmd_fit_dataset(args) -> int:
     res = fit_dataset(args.dataset, fit=names, solver=args.solver, target=args.target)
     print(f"{'sample':14s} {'model':9s} {'interp':8s} {'steps':>5s} {'loss':>10s}  ok  max |fitted - true|")
     for s in res["samples"]:
-        err = max(float(np.max(np.abs(np.subtract(s["params"][k], s["true"][k])))) for k in s["params"] if s["true"][k] is not None)
-        print(f"{s['id']:14s} {s['model']:9s} {s['interp']:8s} {s['steps']:5d} {s['loss']:10.3g}  {'yes' if s['success'] else 'NO ':3s} {err:.4g}")
+        err = max(
+            float(np.max(np.abs(np.subtract(s["params"][k], s["true"][k]))))
+            for k in s["params"]
+            if s["true"][k] is not None
+        )
+        print(
+            f"{s['id']:14s} {s['model']:9s} {s['interp']:8s} {s['steps']:5d} {s['loss']:10.3g}  "
+            f"{'yes' if s['success'] else 'NO ':3s} {err:.4g}"
+        )
     ok = sum(s["success"] for s in res["samples"])
     print(f"{ok}/{len(res['samples'])} converged on {res['devices']} device(s) in {res['seconds']:.1f} s")
     if args.json:
@@ -352,7 +373,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("-o", "--output", required=True, help="output PNG")
     r.add_argument("--rgba", action="store_true", help="write alpha: 255 on covered pixels, 0 elsewhere")
     r.set_defaults(func=cmd_render)
-    d = sub.add_parser("demo", help="the teapot and the torus in all five models x Gouraud and Phong, as one contact sheet")
+    d = sub.add_parser(
+        "demo", help="the teapot and the torus in all five models x Gouraud and Phong, as one contact sheet"
+    )
     d.add_argument("-o", "--output", default="demo-out", help="output folder (default: demo-out)")
     d.set_defaults(func=cmd_demo)
     q = sub.add_parser("parity", help="compare with the GL reference driver: one scene, or the whole matrix")
@@ -361,7 +384,11 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--matrix", action="store_true", help="run the parity matrix")
     q.add_argument("--quick", action="store_true", help="with --matrix: one camera per mesh")
     q.add_argument("--out", help="with SCENE: write difflight.png, reference.png, difference.png here")
-    q.add_argument("--browser", action="store_true", help="compare with Chromium's WebGL (the difflight view page) instead of the EGL driver")
+    q.add_argument(
+        "--browser",
+        action="store_true",
+        help="compare with Chromium's WebGL (the difflight view page) instead of the EGL driver",
+    )
     q.set_defaults(func=cmd_parity)
     f = sub.add_parser("fit", help="fit material and light parameters to a target image")
     f.add_argument("target", help="target PNG (RGBA: alpha is the mask)")
@@ -386,7 +413,9 @@ def build_parser() -> argparse.ArgumentParser:
     v = sub.add_parser("view", help="the lecture's two pages, live in a browser (WebGL), served on 127.0.0.1")
     _scene_args(v, nargs="?")
     v.set_defaults(scene=None)
-    v.add_argument("--preset", help="ex11_01 (five reflection models) or ex11_02 (Lambert/Phong x Gouraud/Phong); default ex11_01")
+    v.add_argument(
+        "--preset", help="ex11_01 (five reflection models) or ex11_02 (Lambert/Phong x Gouraud/Phong); default ex11_01"
+    )
     v.add_argument("--port", default=str(DEFAULT_VIEW_PORT), help="port on 127.0.0.1 (default 8000; 0: any free port)")
     v.add_argument("--no-browser", action="store_true", help="do not open a browser; only print the URL")
     v.add_argument("--target", help="target PNG for the loss panel (served at /target.png)")

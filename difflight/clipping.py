@@ -163,6 +163,12 @@ def clip_triangles(tri_clip, mask):
 def _no_clip(dtype):
     """`clip_triangles`' outputs for no triangle: an empty recipe and no fan positions."""
     stages = (len(PLANES), 0, _NMAX)  # slot indices in the default integer type, as `clip_triangles` gives them
-    recipe = ClipRecipe(jnp.zeros(stages, int), jnp.zeros(stages, int), jnp.zeros(stages, dtype),
-                        jnp.zeros(stages, bool), jnp.zeros((0, _FAN, 3), bool), jnp.zeros((0, _FAN), bool))
+    recipe = ClipRecipe(
+        jnp.zeros(stages, int),
+        jnp.zeros(stages, int),
+        jnp.zeros(stages, dtype),
+        jnp.zeros(stages, bool),
+        jnp.zeros((0, _FAN, 3), bool),
+        jnp.zeros((0, _FAN), bool),
+    )
     return recipe, jnp.zeros((0, _FAN, 3, 4), dtype)

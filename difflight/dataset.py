@@ -30,8 +30,13 @@ from .pipeline import fixed_of, params_of
 from .scene import load_scene
 from .xla import jit
 
-DEFAULT_FIT = {"lambert": ["color"], "phong": ["color", "shininess"], "blinn": ["color", "shininess"],
-               "toon": ["color"], "minnaert": ["color", "k"]}
+DEFAULT_FIT = {
+    "lambert": ["color"],
+    "phong": ["color", "shininess"],
+    "blinn": ["color", "shininess"],
+    "toon": ["color"],
+    "minnaert": ["color", "k"],
+}
 
 
 def _load_manifest(root: str) -> dict:
@@ -55,8 +60,19 @@ def _start(scene, names):
 
 
 def _group_key(scene, names):
-    return (scene.material.model, scene.material.interp, scene.light.kind, tuple(names), json.dumps(scene.mesh_spec, sort_keys=True),
-            scene.size, scene.camera, scene.translate, scene.rotate_deg, scene.scale, scene.background)
+    return (
+        scene.material.model,
+        scene.material.interp,
+        scene.light.kind,
+        tuple(names),
+        json.dumps(scene.mesh_spec, sort_keys=True),
+        scene.size,
+        scene.camera,
+        scene.translate,
+        scene.rotate_deg,
+        scene.scale,
+        scene.background,
+    )
 
 
 @jit
@@ -81,12 +97,23 @@ def _stack(items: list, shard: NamedSharding):
     rows = -(-len(items) // d)
     idx = [min(k, len(items) - 1) for k in range(rows * d)]
     return jax.tree_util.tree_map(
-        lambda *xs: jax.device_put(np.stack([np.asarray(xs[i]) for i in idx]).reshape(rows, d, *np.shape(xs[0])), shard),
-        *items)
+        lambda *xs: jax.device_put(
+            np.stack([np.asarray(xs[i]) for i in idx]).reshape(rows, d, *np.shape(xs[0])), shard
+        ),
+        *items,
+    )
 
 
-def fit_dataset(root: str, fit: list[str] | None = None, solver: str = "lm", max_steps: int = 256,
-                rtol: float = 1e-4, atol: float = 1e-6, target: str = "target_gl", devices=None) -> dict:
+def fit_dataset(
+    root: str,
+    fit: list[str] | None = None,
+    solver: str = "lm",
+    max_steps: int = 256,
+    rtol: float = 1e-4,
+    atol: float = 1e-6,
+    target: str = "target_gl",
+    devices=None,
+) -> dict:
     """Fit every sample of a dataset; returns {"samples": [...], "devices": n, "seconds": t}.
 
     root: the dataset's folder (`python -m data_gen.make`, with its manifest.json). fit: the
@@ -123,26 +150,45 @@ def fit_dataset(root: str, fit: list[str] | None = None, solver: str = "lm", max
             tgts.append(tf)
             masks.append(m.astype(np.float32))
             u0s.append({n: to_unconstrained(n, base[n]) for n in names})
-        problem = Problem(cfg, tuple(names), solver_of(solver, rtol, atol), max_steps, fixed,
-                          *(_stack(x, shard) for x in (bases, tgts, masks)))
+        problem = Problem(
+            cfg,
+            tuple(names),
+            solver_of(solver, rtol, atol),
+            max_steps,
+            fixed,
+            *(_stack(x, shard) for x in (bases, tgts, masks)),
+        )
         natural, result, steps, rss = _solve_rows(problem, _stack(u0s, shard))
         ok = result == optx.RESULTS.successful
         if jax.process_count() > 1:  # several hosts: gather every host's shards (untested here: one host)
             from jax.experimental import multihost_utils
 
             natural, steps, rss, ok = multihost_utils.process_allgather((natural, steps, rss, ok), tiled=True)
-        natural, steps, rss, ok = jax.tree_util.tree_map(lambda x: np.asarray(x).reshape(-1, *np.shape(x)[2:]),
-                                                         jax.device_get((natural, steps, rss, ok)))
-        for k, (e, t) in enumerate(zip(entries, trues)):
+        natural, steps, rss, ok = jax.tree_util.tree_map(
+            lambda x: np.asarray(x).reshape(-1, *np.shape(x)[2:]), jax.device_get((natural, steps, rss, ok))
+        )
+        for k, e in enumerate(entries):
             nobs = float(masks[k].sum()) * 3
-            out.append({
-                "id": e["id"], "model": cfg[0], "interp": cfg[1], "light": cfg[2],
-                "params": {nm: np.asarray(natural[nm][k]).tolist() for nm in names},
-                "true": {nm: e["params"].get(nm) for nm in names},
-                "loss": float(rss[k]) / nobs, "steps": int(steps[k]), "success": bool(ok[k]),
-            })
+            out.append(
+                {
+                    "id": e["id"],
+                    "model": cfg[0],
+                    "interp": cfg[1],
+                    "light": cfg[2],
+                    "params": {nm: np.asarray(natural[nm][k]).tolist() for nm in names},
+                    "true": {nm: e["params"].get(nm) for nm in names},
+                    "loss": float(rss[k]) / nobs,
+                    "steps": int(steps[k]),
+                    "success": bool(ok[k]),
+                }
+            )
     out.sort(key=lambda x: x["id"])
-    return {"samples": out, "devices": len(devices), "seconds": time.perf_counter() - t0, "root": os.path.basename(os.path.abspath(root))}
+    return {
+        "samples": out,
+        "devices": len(devices),
+        "seconds": time.perf_counter() - t0,
+        "root": os.path.basename(os.path.abspath(root)),
+    }
 
 
 __all__ = ["DEFAULT_FIT", "fit_dataset"]

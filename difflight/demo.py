@@ -12,8 +12,8 @@ import os
 import numpy as np
 
 from .image import write_png
-from .reflect import MODELS
 from .pipeline import render_unorm8
+from .reflect import MODELS
 from .scene import preset
 
 CELL = 192

@@ -105,8 +105,10 @@ def solver_of(solver, rtol: float = 1e-4, atol: float = 1e-6) -> Solver:
         return _named(solver, float(rtol), float(atol))
     if isinstance(solver, (optx.AbstractLeastSquaresSolver, optx.AbstractMinimiser)):
         return Solver(solver)
-    raise InputError(f"solver: expected one of {', '.join(SOLVERS)} or an optimistix least-squares solver or "
-                     f"minimiser instance, got {solver!r}")
+    raise InputError(
+        f"solver: expected one of {', '.join(SOLVERS)} or an optimistix least-squares solver or "
+        f"minimiser instance, got {solver!r}"
+    )
 
 
 class Problem(eqx.Module):
@@ -207,9 +209,10 @@ def _solve_in_context(problem: Problem, u0):
     residual = _residual_fn(problem)
     solver = problem.solver
     if solver.minimiser:
+
         def loss(u, a):  # the mean keeps BFGS's first (identity-Hessian) step small
             r, aux = residual(u)
-            return 0.5 * jnp.mean(r ** 2), aux
+            return 0.5 * jnp.mean(r**2), aux
 
         sol = optx.minimise(loss, solver.optx, u0, has_aux=True, max_steps=problem.max_steps, throw=False)
     else:
@@ -247,9 +250,11 @@ def solve_batch(problem: Problem, u0):
     steps and each fit's sum of squares of its image residuals, each with the batch axis.
     Sharded inputs give a sharded (data-parallel) solve. Not ``quick``: a dataset's solve runs
     longer than it compiles, and the newer loop emitters run it faster."""
+
     def one(base, target, mask, u0):
         natural, result, steps, (rss, _, _) = _solve_one(
-            dataclasses.replace(problem, base=base, target=target, mask=mask), u0)
+            dataclasses.replace(problem, base=base, target=target, mask=mask), u0
+        )
         return natural, result, steps, rss
 
     return jax.vmap(one)(problem.base, problem.target, problem.mask, u0)
@@ -278,14 +283,14 @@ def _standard_errors(names, natural, jtj, rss, n_obs) -> dict:
     T = np.zeros((rows, cols))
     r = c = 0
     for b in blocks:
-        T[r:r + b.shape[0], c:c + b.shape[1]] = b
+        T[r : r + b.shape[0], c : c + b.shape[1]] = b
         r, c = r + b.shape[0], c + b.shape[1]
     s2 = rss / max(n_obs - cols, 1)
     cov = T @ (s2 * np.linalg.pinv(T.T @ jtj @ T)) @ T.T
     se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     out, k = {}, 0
     for n, size in zip(names, sizes):
-        out[n] = se[k:k + size].reshape(np.shape(natural[n])).astype(np.float32)
+        out[n] = se[k : k + size].reshape(np.shape(natural[n])).astype(np.float32)
         k += size
     return out
 
@@ -319,8 +324,12 @@ class FitResult:
             "params": {k: conv(v) for k, v in self.params.items()},
             "initial": {k: conv(v) for k, v in self.initial.items()},
             "stderr": {k: conv(v) for k, v in self.stderr.items()},
-            "loss": float(self.loss), "steps": int(self.steps), "success": bool(self.success),
-            "message": self.message, "seconds": float(self.seconds), "starts": int(self.starts),
+            "loss": float(self.loss),
+            "steps": int(self.steps),
+            "success": bool(self.success),
+            "message": self.message,
+            "seconds": float(self.seconds),
+            "starts": int(self.starts),
         }
 
 
@@ -387,8 +396,19 @@ def _spread(name, x0, rng):
     return (np.asarray(x0) + rng.normal(scale=max(1.0, float(np.linalg.norm(x0))) * 0.5, size=shape)).astype(np.float32)
 
 
-def fit(scene: Scene, target, fit=("color", "shininess"), solver="lm", mask=None, starts: int = 1,
-        max_steps: int = 256, rtol: float = 1e-4, atol: float = 1e-6, seed: int = 0, progress: bool = True) -> FitResult:
+def fit(
+    scene: Scene,
+    target,
+    fit=("color", "shininess"),
+    solver="lm",
+    mask=None,
+    starts: int = 1,
+    max_steps: int = 256,
+    rtol: float = 1e-4,
+    atol: float = 1e-6,
+    seed: int = 0,
+    progress: bool = True,
+) -> FitResult:
     """Fit material and light parameters of ``scene`` to ``target``.
 
     scene: a `Scene`; its geometry, camera and the parameters not fitted stay as they are, and
@@ -446,12 +466,29 @@ def fit(scene: Scene, target, fit=("color", "shininess"), solver="lm", mask=None
     params = {n: np.asarray(v) for n, v in natural.items()}
     image = np.asarray(image)
     return FitResult(
-        params=params, initial={n: np.asarray(v) for n, v in init.items()}, stderr=stderr,
-        loss=rss / n_obs, steps=steps, success=success,
-        message="" if success else str(optx.RESULTS[result]), seconds=time.perf_counter() - t0, image=image,
+        params=params,
+        initial={n: np.asarray(v) for n, v in init.items()},
+        stderr=stderr,
+        loss=rss / n_obs,
+        steps=steps,
+        success=success,
+        message="" if success else str(optx.RESULTS[result]),
+        seconds=time.perf_counter() - t0,
+        image=image,
         starts=starts,
     )
 
 
-__all__ = ["FITTABLE", "FitResult", "Problem", "SOLVERS", "Solver", "fit", "solve_batch", "solver_of", "target_and_mask",
-           "target_to_device", "used_parameters"]
+__all__ = [
+    "FITTABLE",
+    "FitResult",
+    "Problem",
+    "SOLVERS",
+    "Solver",
+    "fit",
+    "solve_batch",
+    "solver_of",
+    "target_and_mask",
+    "target_to_device",
+    "used_parameters",
+]

@@ -42,14 +42,24 @@ from jax.extend.mlir import ir
 from jax.extend.mlir.dialects import stablehlo as hlo
 from jax.interpreters import ad, batching, mlir
 
-
 f32, f64 = jnp.float32, jnp.float64
 
 # Mesa src/gallium/auxiliary/gallivm/lp_bld_arit.c, EXP_POLY_DEGREE 5 and LOG_POLY_DEGREE 4
-EXP2_POLY = (1.000000000000000000000, 0.693153073200168932794, 0.240153617044375388211,
-             0.0558263180532956664775, 0.00898934009049466391101, 0.00187757667519147912699)
-LOG2_POLY = (2.88539009343309178325, 0.961791550404184197881, 0.577440339438736392009,
-             0.403343858251329912514, 0.406718052498846252698)
+EXP2_POLY = (
+    1.000000000000000000000,
+    0.693153073200168932794,
+    0.240153617044375388211,
+    0.0558263180532956664775,
+    0.00898934009049466391101,
+    0.00187757667519147912699,
+)
+LOG2_POLY = (
+    2.88539009343309178325,
+    0.961791550404184197881,
+    0.577440339438736392009,
+    0.403343858251329912514,
+    0.406718052498846252698,
+)
 
 
 _PLAIN = [False]
@@ -314,7 +324,5 @@ def mat_vec(m, v):
     """(rows, cols) matrix times (..., cols) vectors: ((m[:,0] v0 + m[:,1] v1) + m[:,2] v2) + ..., unfused."""
     s = mul(m[:, 0], v[..., 0:1])
     for j in range(1, m.shape[1]):
-        s = s + mul(m[:, j], v[..., j:j + 1])
+        s = s + mul(m[:, j], v[..., j : j + 1])
     return s
-
-

@@ -70,7 +70,7 @@ def _bands(snapped, bbox, prim, first):
     lo, hi = box[:, 0:1], box[:, 1:2]
     empty = (j > box[:, 3:4]) | (prim < 0)[:, None]  # padding (-1) has no samples
     for m in range(3):
-        c, di, dj = e[:, 3 * m:3 * m + 1], e[:, 3 * m + 1:3 * m + 2], e[:, 3 * m + 2:3 * m + 3]
+        c, di, dj = e[:, 3 * m : 3 * m + 1], e[:, 3 * m + 1 : 3 * m + 2], e[:, 3 * m + 2 : 3 * m + 3]
         a = c + j * dj  # the edge function at pixel (0, j): exact
         step = jnp.where(di > 0, 1.0, -1.0)  # the way i runs into the triangle
         q = -a / jnp.where(di != 0, di, 1.0)  # XLA may divide by a reciprocal: checked below
@@ -118,12 +118,12 @@ def _cover(buf, bands, zplane, order, idx, k0, *, area: int, width: int, hold: b
         p, lo_b, n_b = prim[ids], lo[ids], n[ids]  # (n,), (n, BAND), (n, BAND)
         s = [jnp.zeros_like(n_b[:, :1])]  # per job: where each row starts (S_r)
         for r in range(1, BAND + 1):
-            s.append(s[-1] + n_b[:, r - 1:r])
+            s.append(s[-1] + n_b[:, r - 1 : r])
         k = start[:, None] + kf
         pi, pj = k + lo_b[:, :1], jnp.broadcast_to(row0[ids][:, None], k.shape)
         for r in range(1, BAND):
             passed = k >= s[r]
-            pi = pi + jnp.where(passed, (lo_b[:, r:r + 1] - s[r]) - (lo_b[:, r - 1:r] - s[r - 1]), 0.0)
+            pi = pi + jnp.where(passed, (lo_b[:, r : r + 1] - s[r]) - (lo_b[:, r - 1 : r] - s[r - 1]), 0.0)
             pj = pj + passed.astype(f32)
         # ``hold``: the pixel's index computed once (`fence`): the scatter takes it, and the depth reads
         # the pixel back from it (an integer division by a constant), cheaper than walking the rows

@@ -27,12 +27,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .fp32 import inv_length, mat_vec, mul, normalize, scale_unit
-from .xla import fence, jit
 from .clipping import ClipRecipe, apply_recipe
+from .fp32 import inv_length, mat_vec, mul, normalize, scale_unit
 from .fragments import Fragments
 from .schedule import _shape_count
 from .triangles import plane_eval, plane_from_geometry, plane_geometry
+from .xla import fence, jit
 
 INTERPS = ("gouraud", "phong", "flat")
 
@@ -44,7 +44,8 @@ class PixelSetup(NamedTuple):
     up to m 2^k, m in 4..8, so that shapes, and compiled programs, change rarely); all per-pixel
     work runs on that list. Per fragment: valid (N,) bool; pix (N,) int32 the GL-order linear
     pixel index (H W for padding); top (N,) the same pixel's index in the image, top row
-    first; prim (N,) the drawn primitive's index in ``vis``; i, j (N,) int32 pixel indices; inv_w (N,) ``1 / plane(1/w)``, shared by every varying. Per visible
+    first; prim (N,) the drawn primitive's index in ``vis``; i, j (N,) int32 pixel indices;
+    inv_w (N,) ``1 / plane(1/w)``, shared by every varying. Per visible
     primitive (the Q primitives some fragment shows, of P = T triangles + 7 per clipped
     triangle; Q rounded up like N): vis (Q,) its index among the P; geom (Q, 6) the
     attribute-independent part of the plane set-up (`difflight.triangles.plane_geometry`); oow
@@ -128,8 +129,13 @@ def fragment_list(frags: Fragments, faces: np.ndarray, nverts: int | None = None
         nverts = int(faces.max()) + 1 if faces.size else 1
     verts, vrank = _mark(nverts, np.take(faces, tris, axis=0).reshape(-1))
     n, q, m = len(pix), len(vis), len(verts)
-    out = FragmentList(np.full(_shape_count(n, 64), mask.size, np.int32), np.zeros(_shape_count(q, 16), np.int32),
-                       rank, np.zeros(_shape_count(m, 16), np.int32), vrank)
+    out = FragmentList(
+        np.full(_shape_count(n, 64), mask.size, np.int32),
+        np.zeros(_shape_count(q, 16), np.int32),
+        rank,
+        np.zeros(_shape_count(m, 16), np.int32),
+        vrank,
+    )
     out.pix[:n], out.vis[:q], out.verts[:m] = pix, vis, verts
     return out
 
@@ -149,8 +155,9 @@ def pixel_setup(frags: Fragments, fl: FragmentList) -> PixelSetup:
     q = plane_eval(tuple(wcoef[:, k] for k in range(3)), i, j)
     inv_w = jnp.float32(1.0) / jnp.where(valid, q, 1.0)
     top = jnp.where(valid, (h - 1 - j) * w + i, h * w).astype(jnp.int32)
-    return PixelSetup(valid, pix.astype(jnp.int32), top, prim, vis, i, j, inv_w, geom, oow, perm, frags.recipe,
-                      frags.clip_tri)
+    return PixelSetup(
+        valid, pix.astype(jnp.int32), top, prim, vis, i, j, inv_w, geom, oow, perm, frags.recipe, frags.clip_tri
+    )
 
 
 def _prim_corner_values(ps: PixelSetup, corner_attr, ntri: int):
@@ -177,7 +184,9 @@ def interpolate_corners(ps: PixelSetup, corner_attr, ntri: int):
     """
     vals = _prim_corner_values(ps, corner_attr, ntri)  # (Q, 3, C)
     a_w = fence(mul(jnp.swapaxes(vals, -1, -2), ps.oow[:, None, :]), ndim=2)  # (Q, C, 3)
-    coef = fence(jnp.stack(plane_from_geometry(ps.geom[:, None, :], a_w), axis=-1), ndim=2)  # (Q, C, 3), once per primitive
+    coef = fence(
+        jnp.stack(plane_from_geometry(ps.geom[:, None, :], a_w), axis=-1), ndim=2
+    )  # (Q, C, 3), once per primitive
     coef = coef[ps.prim]  # (N, C, 3), one gather
     out = mul(plane_eval(tuple(coef[..., k] for k in range(3)), ps.i[..., None], ps.j[..., None]), ps.inv_w[..., None])
     return fence(jnp.where(ps.valid[..., None], out, 0.0))  # once, not once per consumer
@@ -241,7 +250,9 @@ def eye_space(vertices, normals, mv, nmat):
     return v4, normalize(mat_vec(nmat, normals))
 
 
-def surface(interp: str, vertices, normals, face_normals, faces, mv, nmat, frags: Fragments, fl: FragmentList) -> Surface:
+def surface(
+    interp: str, vertices, normals, face_normals, faces, mv, nmat, frags: Fragments, fl: FragmentList
+) -> Surface:
     """Per-fragment (or per-vertex, for Gouraud) geometry for one interpolation model."""
     if interp not in INTERPS:
         raise ValueError(f"interp: expected one of {', '.join(INTERPS)}, got {interp!r}")
@@ -256,8 +267,11 @@ def surface(interp: str, vertices, normals, face_normals, faces, mv, nmat, frags
         vals = interpolate_corners(ps, lambda t: varyings[faces[t]], faces.shape[0])
     else:  # flat: every corner carries its face's normal (the reference draws unwelded vertices)
         _, fn = eye_space(vertices[:1].repeat(len(face_normals), 0), face_normals, mv, nmat)
-        vals = interpolate_corners(ps, lambda t: jnp.concatenate(
-            [jnp.repeat(fn[t][..., None, :], 3, axis=-2), v4[faces[t]][..., :3]], axis=-1), faces.shape[0])
+        vals = interpolate_corners(
+            ps,
+            lambda t: jnp.concatenate([jnp.repeat(fn[t][..., None, :], 3, axis=-2), v4[faces[t]][..., :3]], axis=-1),
+            faces.shape[0],
+        )
     position = vals[..., 3:6]
     normal, view = _normalize_pair(vals[..., :3], -position)
     normal = jnp.where(ps.valid[..., None], normal, 0.0)

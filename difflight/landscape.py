@@ -43,10 +43,14 @@ def parse_param(scene: Scene, spec: str) -> tuple[str, int | None]:
     elif name in VECTORS and (comp in _COMPONENT or comp.isdigit()):
         index = _COMPONENT[comp] if comp in _COMPONENT else int(comp)
     else:
-        raise InputError(f"--param: expected shininess, k, or a component such as color.r or light_direction.x, got {spec!r}")
+        raise InputError(
+            f"--param: expected shininess, k, or a component such as color.r or light_direction.x, got {spec!r}"
+        )
     if name not in used:
-        raise InputError(f"--param: {name} is not used by the {scene.material.model} model with a {scene.light.kind} light; "
-                         f"expected one of {', '.join(sorted(used))}")
+        raise InputError(
+            f"--param: {name} is not used by the {scene.material.model} model with a {scene.light.kind} light; "
+            f"expected one of {', '.join(sorted(used))}"
+        )
     return name, index
 
 
@@ -69,10 +73,14 @@ def landscape(scene: Scene, target, params: list[str], values: np.ndarray, mask=
     """
     specs = tuple(parse_param(scene, s) for s in params)
     tf, m = target_and_mask(scene, target, mask)
-    vals = np.asarray(values, np.float32).reshape(len(values), -1) if len(specs) > 1 \
+    vals = (
+        np.asarray(values, np.float32).reshape(len(values), -1)
+        if len(specs) > 1
         else np.asarray(values, np.float32).reshape(-1)
-    lv, gv = _sweep(scene.shading, specs, chunk, fixed_of(scene), params_of(scene), *target_to_device(tf, m),
-                    jax.device_put(vals))
+    )
+    lv, gv = _sweep(
+        scene.shading, specs, chunk, fixed_of(scene), params_of(scene), *target_to_device(tf, m), jax.device_put(vals)
+    )
     return np.asarray(lv), np.asarray(gv)
 
 
@@ -110,8 +118,15 @@ def grid(lo: float, hi: float, steps: int, log: bool) -> np.ndarray:
     return np.geomspace(lo, hi, steps) if log else np.linspace(lo, hi, steps)
 
 
-def write_outputs(out_dir: str, params: list[str], values: np.ndarray, loss: np.ndarray, grad: np.ndarray,
-                  true=None, log: bool = False) -> list[str]:
+def write_outputs(
+    out_dir: str,
+    params: list[str],
+    values: np.ndarray,
+    loss: np.ndarray,
+    grad: np.ndarray,
+    true=None,
+    log: bool = False,
+) -> list[str]:
     """Write landscape.csv and landscape.png (matplotlib) into ``out_dir``
     (made if missing), each atomically; returns their paths.
 

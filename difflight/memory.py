@@ -38,7 +38,7 @@ def available_bytes() -> int:
             os.close(fd)
         at = data.find(b"MemAvailable:")
         if at >= 0:
-            return int(data[at + len(b"MemAvailable:"):data.index(b"kB", at)]) * 1024
+            return int(data[at + len(b"MemAvailable:") : data.index(b"kB", at)]) * 1024
     except (OSError, ValueError):
         pass
     return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
@@ -48,5 +48,7 @@ def check_memory(ntri: int, width: int, height: int) -> None:
     """Refuse up front, with `InputError`, what would not fit in the memory at hand."""
     need, have = estimate_bytes(ntri, width, height), available_bytes()
     if need > have:
-        raise InputError(f"scene: expected a scene that fits in memory: {ntri} triangles at {width}x{height} need about "
-                         f"{need / 2**30:.1f} GiB, {have / 2**30:.1f} GiB available")
+        raise InputError(
+            f"scene: expected a scene that fits in memory: {ntri} triangles at {width}x{height} need about "
+            f"{need / 2**30:.1f} GiB, {have / 2**30:.1f} GiB available"
+        )

@@ -52,8 +52,13 @@ class Mesh:
     @functools.cached_property
     def device(self) -> dict:
         """``vertices``, ``faces`` and ``normals`` as JAX arrays, transferred once (for the renderer)."""
-        return jax.device_put({"vertices": np.asarray(self.vertices, np.float32), "faces": np.asarray(self.faces, np.int32),
-                               "normals": np.asarray(self.normals, np.float32)})
+        return jax.device_put(
+            {
+                "vertices": np.asarray(self.vertices, np.float32),
+                "faces": np.asarray(self.faces, np.int32),
+                "normals": np.asarray(self.normals, np.float32),
+            }
+        )
 
     @functools.cached_property
     def device_face_normals(self) -> jax.Array:
@@ -135,10 +140,13 @@ def _check_stl(path: str) -> None:
             return
     except UnicodeDecodeError:
         pass
-    binary = ("at least 84 bytes" if count is None
-              else f"{84 + 50 * count} bytes for the {count} triangles its header counts")
-    raise InputError(f"mesh file {path}: expected a valid STL, binary ({binary}) or ASCII text from 'solid', "
-                     f"got {size} bytes that are neither")
+    binary = (
+        "at least 84 bytes" if count is None else f"{84 + 50 * count} bytes for the {count} triangles its header counts"
+    )
+    raise InputError(
+        f"mesh file {path}: expected a valid STL, binary ({binary}) or ASCII text from 'solid', "
+        f"got {size} bytes that are neither"
+    )
 
 
 def load_mesh(path: str | os.PathLike) -> Mesh:
@@ -178,12 +186,16 @@ def load_mesh(path: str | os.PathLike) -> Mesh:
             if "vertex_normals" in g._cache:  # the file's own normals (trimesh keeps them there)
                 normals.append(np.asarray(g.vertex_normals, np.float64) @ np.linalg.inv(t[:3, :3]))
     except ImportError as exc:  # a package trimesh wants for this file and does not require
-        raise InputError(f"mesh file {path}: expected the Python package {exc.name or exc} that trimesh needs "
-                         "to read it, got none installed") from None
+        raise InputError(
+            f"mesh file {path}: expected the Python package {exc.name or exc} that trimesh needs "
+            "to read it, got none installed"
+        ) from None
     except Exception as exc:  # trimesh raises many kinds for corrupt files, some over several lines
         text = str(exc).strip()
-        raise InputError(f"mesh file {path}: expected a readable {suffix[1:].upper()} mesh, got an error: "
-                         f"{text.splitlines()[0] if text else type(exc).__name__}") from None
+        raise InputError(
+            f"mesh file {path}: expected a readable {suffix[1:].upper()} mesh, got an error: "
+            f"{text.splitlines()[0] if text else type(exc).__name__}"
+        ) from None
     if not parts:
         raise InputError(f"mesh file {path}: expected a mesh with at least one triangle, got no faces")
     normals = np.concatenate(normals) if len(normals) == len(parts) else None
@@ -196,8 +208,10 @@ def _check_memory(what: str, ntri: int) -> None:
     also covers building the mesh."""
     need, have = memory.estimate_bytes(ntri, 0, 0), memory.available_bytes()
     if need > have:
-        raise InputError(f"{what}: expected a mesh that fits in memory: {ntri} triangles need about "
-                         f"{need / 2**30:.1f} GiB, {have / 2**30:.1f} GiB available")
+        raise InputError(
+            f"{what}: expected a mesh that fits in memory: {ntri} triangles need about "
+            f"{need / 2**30:.1f} GiB, {have / 2**30:.1f} GiB available"
+        )
 
 
 def sphere(stacks: int = 32, slices: int = 64, radius: float = 1.0) -> Mesh:
@@ -216,8 +230,13 @@ def sphere(stacks: int = 32, slices: int = 64, radius: float = 1.0) -> Mesh:
     j = np.arange(slices, dtype=np.int64)
     jn = (j + 1) % slices
     first, last = 1, 1 + (stacks - 2) * slices  # the first index of the top ring and of the bottom ring
-    caps = np.stack([np.stack([np.full_like(j, top), first + j, first + jn], -1),
-                     np.stack([np.full_like(j, bottom), last + jn, last + j], -1)], 1)
+    caps = np.stack(
+        [
+            np.stack([np.full_like(j, top), first + j, first + jn], -1),
+            np.stack([np.full_like(j, bottom), last + jn, last + j], -1),
+        ],
+        1,
+    )
     row = 1 + slices * np.arange(stacks - 2, dtype=np.int64)[:, None]
     a, b, c, d = row + j, row + jn, row + slices + j, row + slices + jn
     quads = np.stack([np.stack([a, c, d], -1), np.stack([a, d, b], -1)], 2)
@@ -244,7 +263,7 @@ def torus(major: int = 48, minor: int = 24, R: float = 0.7, r: float = 0.3) -> M
     return make_mesh(verts, quads.reshape(-1, 3), name="torus")
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _teapot() -> Mesh:
     with resources.files("difflight").joinpath("data/teapot.npz").open("rb") as fh:
         data = np.load(fh)

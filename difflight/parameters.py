@@ -114,8 +114,10 @@ def check_fit_names(scene, names) -> tuple[str, ...]:
     used = used_parameters(scene)
     for n in names:
         if n not in used:
-            raise InputError(f"fit: {n} is not used by the {scene.material.model} model with a {scene.light.kind} light; "
-                             f"expected one of {', '.join(sorted(used))}")
+            raise InputError(
+                f"fit: {n} is not used by the {scene.material.model} model with a {scene.light.kind} light; "
+                f"expected one of {', '.join(sorted(used))}"
+            )
     return names
 
 
@@ -148,5 +150,18 @@ def from_unconstrained(name: str, u):
     return u
 
 
-__all__ = ["BOUNDS", "BOUND_KINDS", "FITTABLE", "PARAMETERS", "PARAM_NAMES", "Parameter", "check_fit_names",
-           "from_unconstrained", "read_by", "scene_values", "to_unconstrained", "used_parameters", "with_defaults"]
+__all__ = [
+    "BOUNDS",
+    "BOUND_KINDS",
+    "FITTABLE",
+    "PARAMETERS",
+    "PARAM_NAMES",
+    "Parameter",
+    "check_fit_names",
+    "from_unconstrained",
+    "read_by",
+    "scene_values",
+    "to_unconstrained",
+    "used_parameters",
+    "with_defaults",
+]

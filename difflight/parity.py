@@ -24,10 +24,10 @@ from typing import NamedTuple
 import numpy as np
 
 from .image import to_unorm8, write_png
-from .mesh import builtin
 from .interpolate import INTERPS
-from .reflect import MODELS
+from .mesh import builtin
 from .pipeline import render_rgba
+from .reflect import MODELS
 from .scene import Camera, Light, Material, Scene
 
 MASK_FRAC_MAX = 1e-4
@@ -101,8 +101,11 @@ def difference_image(ours: np.ndarray, ref: np.ndarray, gain: int = 64) -> np.nd
 
 def write_pair(out_dir: str, ours: np.ndarray, ref: np.ndarray) -> list[str]:
     os.makedirs(out_dir, exist_ok=True)
-    return [write_png(os.path.join(out_dir, "difflight.png"), ours), write_png(os.path.join(out_dir, "reference.png"), ref),
-            write_png(os.path.join(out_dir, "difference.png"), difference_image(ours, ref))]
+    return [
+        write_png(os.path.join(out_dir, "difflight.png"), ours),
+        write_png(os.path.join(out_dir, "reference.png"), ref),
+        write_png(os.path.join(out_dir, "difference.png"), difference_image(ours, ref)),
+    ]
 
 
 # --- the matrix -----------------------------------------------------------------------------
@@ -118,8 +121,10 @@ CAMERAS = {
     # the near plane (at distance 0.9) cuts the mesh, whose nearest point is at distance ~0.5
     "near-cut": (Camera(eye=(0.3, 0.2, 1.5), target=(0.0, 0.0, 0.0), near=0.9, fovy_deg=60.0), None),
     # light skimming the surface seen by the camera: d is small almost everywhere
-    "grazing": (Camera(eye=(0.0, 0.0, 3.5)),
-                Light(kind="directional", direction=(-1.0, -0.05, 0.02), position=(8.0, 0.3, -0.1))),
+    "grazing": (
+        Camera(eye=(0.0, 0.0, 3.5)),
+        Light(kind="directional", direction=(-1.0, -0.05, 0.02), position=(8.0, 0.3, -0.1)),
+    ),
 }
 
 
@@ -147,7 +152,11 @@ def matrix(quick: bool = False) -> list[Case]:
                 base = light_override or Light()
                 light = dataclasses.replace(base, kind=light_kind)
                 scene = Scene(
-                    mesh=meshes[mesh_name], size=size, rotate_deg=(25.0, -35.0, 0.0), camera=camera, light=light,
+                    mesh=meshes[mesh_name],
+                    size=size,
+                    rotate_deg=(25.0, -35.0, 0.0),
+                    camera=camera,
+                    light=light,
                     material=Material(model=model, interp=interp, color=(0.8, 0.45, 0.25)),
                     source=f"{mesh_name}/{cam_name}/{size[0]}x{size[1]}/{light_kind}/{model}/{interp}",
                 )

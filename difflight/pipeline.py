@@ -9,19 +9,20 @@ is one pure function, ``shade``, that ``jax.jit``, ``jax.grad`` and ``jax.vmap``
 from __future__ import annotations
 
 import warnings
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import numpy as np
 
-from . import interpolate as interp_mod
 from . import clipping, fragments, raster
+from . import interpolate as interp_mod
 from .errors import InputError, outside_stacklevel
-from .xla import ahead, jit
 from .image import finish, finish_unorm8
 from .parameters import PARAM_NAMES
 from .reflect import REFLECTION, light_vector
 from .scene import Scene, ShadingConfig
+from .xla import ahead, jit
 
 
 def params_of(scene: Scene) -> dict:
@@ -66,13 +67,26 @@ def _surface_inputs(scene: Scene, frags: fragments.Fragments | None, once: bool 
     frags = rasterize_scene(scene, once=once) if frags is None else frags
     fl = interp_mod.fragment_list(frags, scene.mesh.faces, len(scene.mesh.vertices))
     if fl.pix[0] == scene.width * scene.height:
-        warnings.warn(f"{scene.source}: nothing visible: the mesh covers no pixel "
-                      "(check camera.eye, camera.target, camera.near/far and the mesh transform)", UserWarning,
-                      stacklevel=outside_stacklevel())
+        warnings.warn(
+            f"{scene.source}: nothing visible: the mesh covers no pixel "
+            "(check camera.eye, camera.target, camera.near/far and the mesh transform)",
+            UserWarning,
+            stacklevel=outside_stacklevel(),
+        )
     m, d = scene.mesh.device, scene.device
-    face_normals = scene.mesh.device_face_normals if scene.material.interp == "flat" else np.zeros((0, 3), np.float32)  # only flat uses them
-    return (m["vertices"], m["normals"], face_normals, m["faces"], d["mv"], d["normal"],
-            interp_mod.surface_fragments(frags), fl)  # numpy: moved with the call
+    face_normals = (
+        scene.mesh.device_face_normals if scene.material.interp == "flat" else np.zeros((0, 3), np.float32)
+    )  # only flat uses them
+    return (
+        m["vertices"],
+        m["normals"],
+        face_normals,
+        m["faces"],
+        d["mv"],
+        d["normal"],
+        interp_mod.surface_fragments(frags),
+        fl,
+    )  # numpy: moved with the call
 
 
 def fixed_of(scene: Scene, frags: fragments.Fragments | None = None) -> Fixed:
@@ -168,7 +182,9 @@ def render(scene: Scene) -> np.ndarray:
 
 
 @jit(static_argnums=(0,))
-def _render_unorm8(config, vertices, normals, face_normals, faces, mv, nmat, frags, fl, light_matrix, background, params):
+def _render_unorm8(
+    config, vertices, normals, face_normals, faces, mv, nmat, frags, fl, light_matrix, background, params
+):
     surf = interp_mod.surface(config.interp, vertices, normals, face_normals, faces, mv, nmat, frags, fl)
     fixed = Fixed(surf, light_matrix, background)
     return finish_unorm8(_fragment_colors(config, fixed, params), *_layout(fixed))
@@ -183,8 +199,9 @@ def render_unorm8(scene: Scene) -> np.ndarray:
     parameters, as `renderer` keeps it), with a quarter of the read-back.
     """
     d = scene.device
-    return np.array(_render_unorm8(scene.shading, *_surface_inputs(scene, None), d["view"], d["background"],
-                                   params_of(scene)))  # writable, as numpy callers expect
+    return np.array(
+        _render_unorm8(scene.shading, *_surface_inputs(scene, None), d["view"], d["background"], params_of(scene))
+    )  # writable, as numpy callers expect
 
 
 def coverage(scene: Scene) -> np.ndarray:

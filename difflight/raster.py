@@ -70,4 +70,6 @@ def rasterize(clip, faces, width: int, height: int, once: bool = False) -> Fragm
         for area, grid, starts in _grids(_counts(packed), once):
             buf = _cover(buf, bands, prims.zplane, order, grid, starts, area=area, width=width, hold=not once)
         tri, mask, prim = _resolve(buf, clip_slot, width=width, height=height, ntri=ntri)
-        return Fragments(tri, mask, prim, prims, recipe, jax.device_put(np.maximum(padded, 0)))  # jnp.asarray: a program
+        return Fragments(
+            tri, mask, prim, prims, recipe, jax.device_put(np.maximum(padded, 0))
+        )  # jnp.asarray: a program

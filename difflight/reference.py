@@ -64,7 +64,6 @@ class Draw:
 
     def __init__(self, scene: Scene, float32: bool = False):
         ctx = context()
-        m = scene.material
         self.scene, self.float32 = scene, float32
         self._ctx = ctx
         self._prog = _program(*scene.shading)
@@ -76,8 +75,9 @@ class Draw:
             ibo = self._made(ctx.buffer(index.tobytes())) if index is not None else None
             attrs = [a for a in ("aVertexPosition", "aVertexNormal") if a in self._prog]
             layout = " ".join("3f" if a in attrs else "12x" for a in ("aVertexPosition", "aVertexNormal"))
-            self._vao = self._made(ctx.vertex_array(self._prog, [(vbo, layout, *attrs)], index_buffer=ibo,
-                                                    index_element_size=4))
+            self._vao = self._made(
+                ctx.vertex_array(self._prog, [(vbo, layout, *attrs)], index_buffer=ibo, index_element_size=4)
+            )
             w, h = scene.size
             color = self._made(ctx.renderbuffer((w, h), components=4, dtype="f4" if float32 else "f1"))
             depth = self._made(ctx.depth_renderbuffer((w, h)))
@@ -91,8 +91,11 @@ class Draw:
         return obj
 
     def _uniform_bytes(self, params: dict | None) -> list[tuple[str, bytes]]:
-        return [(name, np.ascontiguousarray(value, np.float32).tobytes())
-                for name, value in uniforms(self.scene, params).items() if name in self._prog]
+        return [
+            (name, np.ascontiguousarray(value, np.float32).tobytes())
+            for name, value in uniforms(self.scene, params).items()
+            if name in self._prog
+        ]
 
     @property
     def released(self) -> bool:

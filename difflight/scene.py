@@ -125,7 +125,7 @@ class ShadingConfig(NamedTuple):
     light: str
 
     @classmethod
-    def of(cls, scene: "Scene") -> "ShadingConfig":
+    def of(cls, scene: Scene) -> ShadingConfig:
         """The scene's configuration, `Scene.shading`."""
         return scene.shading
 
@@ -192,7 +192,9 @@ class Scene:
     def projection(self) -> np.ndarray:
         """Eye -> clip, ``uPMatrix``, as glMatrix ``mat4.perspective``."""
         c = self.camera
-        return _frozen(cam.perspective(math.radians(c.fovy_deg), self.width / self.height, c.near, c.far).astype(np.float32))
+        return _frozen(
+            cam.perspective(math.radians(c.fovy_deg), self.width / self.height, c.near, c.far).astype(np.float32)
+        )
 
     @functools.cached_property
     def normal_matrix(self) -> np.ndarray:
@@ -204,16 +206,23 @@ class Scene:
         """What the renderer reads, as JAX arrays, transferred once: the matrices (``mv``,
         ``projection``, ``normal``, ``view``), the ``background``, and ``params``, the material
         and light as `difflight.params_of` gives them."""
-        return jax.device_put({"mv": self.mv_matrix, "projection": self.projection, "normal": self.normal_matrix,
-                               "view": self.view_matrix, "background": np.asarray(self.background, np.float32),
-                               "params": scene_values(self)})
+        return jax.device_put(
+            {
+                "mv": self.mv_matrix,
+                "projection": self.projection,
+                "normal": self.normal_matrix,
+                "view": self.view_matrix,
+                "background": np.asarray(self.background, np.float32),
+                "params": scene_values(self),
+            }
+        )
 
     @property
-    def shading(self) -> "ShadingConfig":
+    def shading(self) -> ShadingConfig:
         """The static part of shading this scene: (model, interp, light kind)."""
         return ShadingConfig(self.material.model, self.material.interp, self.light.kind)
 
-    def with_overrides(self, **kw) -> "Scene":
+    def with_overrides(self, **kw) -> Scene:
         """A copy with material fields (model, interp, color, ...) or the scene's own (``size``,
         ``background`` ...) replaced, given by keyword; validated as any `Scene`."""
         mat_fields = {f.name for f in dataclasses.fields(Material)}
@@ -246,7 +255,12 @@ def _vec(src, key, value, n, lo=-math.inf, hi=math.inf, what="numbers") -> tuple
 
 def _num(src, key, value, lo=-math.inf, hi=math.inf, lo_open=False) -> float:
     ok = isinstance(value, (int, float, np.floating)) and not isinstance(value, bool)
-    ok = ok and math.isfinite(float(value)) and (float(value) > lo if lo_open else float(value) >= lo) and float(value) <= hi
+    ok = (
+        ok
+        and math.isfinite(float(value))
+        and (float(value) > lo if lo_open else float(value) >= lo)
+        and float(value) <= hi
+    )
     if not ok:
         lo_s = f"> {lo:g}" if lo_open else f">= {lo:g}"
         rng = "" if (lo, hi) == (-math.inf, math.inf) else (f" {lo_s}" if hi == math.inf else f" in [{lo:g}, {hi:g}]")
@@ -266,8 +280,12 @@ def validate(s: Scene) -> None:
     if not isinstance(s.mesh, Mesh):
         _fail(src, "mesh", "a difflight Mesh", type(s.mesh).__name__)
     size = s.size
-    if not (isinstance(size, (tuple, list)) and len(size) == 2 and all(isinstance(x, int) and not isinstance(x, bool) for x in size)
-            and all(1 <= x <= MAX_SIZE for x in size)):
+    if not (
+        isinstance(size, (tuple, list))
+        and len(size) == 2
+        and all(isinstance(x, int) and not isinstance(x, bool) for x in size)
+        and all(1 <= x <= MAX_SIZE for x in size)
+    ):
         _fail(src, "size", f"[width, height], integers in [1, {MAX_SIZE}]", size)
     _vec(src, "background", s.background, 3, 0.0, 1.0)
     _vec(src, "mesh.translate", s.translate, 3)
@@ -332,23 +350,33 @@ def scene_from_dict(doc: dict, source: str = "<scene>", base_dir: str = ".") -> 
     ``mesh.path`` is read from. Unknown keys give one warning naming them.
     """
     unknown = [k for k in doc if k not in _TOP]
-    for sec, allowed in (("mesh", _MESH), ("camera", _section_keys(Camera)), ("light", _section_keys(Light)),
-                         ("material", _section_keys(Material))):
+    for sec, allowed in (
+        ("mesh", _MESH),
+        ("camera", _section_keys(Camera)),
+        ("light", _section_keys(Light)),
+        ("material", _section_keys(Material)),
+    ):
         part = doc.get(sec, {})
         if not isinstance(part, dict):
             _fail(source, sec, "a [table]", part)
         unknown += [f"{sec}.{k}" for k in part if k not in allowed]
     if unknown:
-        warnings.warn(f"{source}: unknown keys ignored: {', '.join(unknown)}", UserWarning, stacklevel=outside_stacklevel())
+        warnings.warn(
+            f"{source}: unknown keys ignored: {', '.join(unknown)}", UserWarning, stacklevel=outside_stacklevel()
+        )
 
     m = doc.get("mesh", {})
     if ("path" in m) == ("builtin" in m):
-        _fail(source, "mesh", "exactly one of mesh.path or mesh.builtin", sorted(k for k in m if k in ("path", "builtin")))
+        _fail(
+            source, "mesh", "exactly one of mesh.path or mesh.builtin", sorted(k for k in m if k in ("path", "builtin"))
+        )
     if "builtin" in m:
         _choice(source, "mesh.builtin", m["builtin"], BUILTINS)
         res = m.get("resolution", {})
         if not isinstance(res, dict) or not all(isinstance(v, int) and v >= 3 for v in res.values()):
-            _fail(source, "mesh.resolution", "a table of integers >= 3 (sphere: stacks, slices; torus: major, minor)", res)
+            _fail(
+                source, "mesh.resolution", "a table of integers >= 3 (sphere: stacks, slices; torus: major, minor)", res
+            )
         try:
             mesh = builtin(m["builtin"], **res)
         except TypeError:
@@ -375,8 +403,11 @@ def scene_from_dict(doc: dict, source: str = "<scene>", base_dir: str = ".") -> 
         light=section(Light, "light"),
         material=section(Material, "material"),
         source=source,
-        mesh_spec=({"builtin": m["builtin"], **({"resolution": dict(m["resolution"])} if "resolution" in m else {})}
-                   if "builtin" in m else {"path": os.path.abspath(os.path.join(base_dir, m["path"]))}),
+        mesh_spec=(
+            {"builtin": m["builtin"], **({"resolution": dict(m["resolution"])} if "resolution" in m else {})}
+            if "builtin" in m
+            else {"path": os.path.abspath(os.path.join(base_dir, m["path"]))}
+        ),
     )
 
 
@@ -394,15 +425,28 @@ def scene_to_dict(scene: Scene, mesh: dict | None = None) -> dict:
 
     def section(name, obj):  # the parameters as the shading reads them (ambient: ambient_rgb)
         rows = ((f.name, _ROWS.get((name, f.name))) for f in dataclasses.fields(obj))
-        return {k: getattr(obj, k) if p is None else (fl if p.shape else float)(getattr(obj, p.read or p.field))
-                for k, p in rows}
+        return {
+            k: getattr(obj, k) if p is None else (fl if p.shape else float)(getattr(obj, p.read or p.field))
+            for k, p in rows
+        }
 
     return {
         "size": [int(scene.width), int(scene.height)],
         "background": fl(scene.background),
-        "mesh": {**spec, "translate": fl(scene.translate), "rotate_deg": fl(scene.rotate_deg), "scale": float(scene.scale)},
-        "camera": {"eye": fl(c.eye), "target": fl(c.target), "up": fl(c.up), "fovy_deg": float(c.fovy_deg),
-                   "near": float(c.near), "far": float(c.far)},
+        "mesh": {
+            **spec,
+            "translate": fl(scene.translate),
+            "rotate_deg": fl(scene.rotate_deg),
+            "scale": float(scene.scale),
+        },
+        "camera": {
+            "eye": fl(c.eye),
+            "target": fl(c.target),
+            "up": fl(c.up),
+            "fovy_deg": float(c.fovy_deg),
+            "near": float(c.near),
+            "far": float(c.far),
+        },
         "light": section("light", scene.light),
         "material": section("material", scene.material),
     }
@@ -429,7 +473,9 @@ def load_scene(path: str | os.PathLike) -> Scene:
     if path in PRESETS:
         return preset(path)
     if not os.path.isfile(path):
-        raise InputError(f"scene file {path}: expected an existing TOML file or a preset ({', '.join(PRESETS)}), got none there")
+        raise InputError(
+            f"scene file {path}: expected an existing TOML file or a preset ({', '.join(PRESETS)}), got none there"
+        )
     try:
         with open(path, "rb") as fh:
             doc = tomllib.load(fh)

@@ -117,8 +117,11 @@ def _jobs(count: np.ndarray, once: bool = False):
     srt = np.argsort(cls, kind="stable")
     band, k0 = np.take(band, srt), (np.take(k0, srt) if cut else k0)  # uncut: all zeros
     ends = np.searchsorted(np.take(cls, srt), np.arange(1, len(areas) + 1))  # a group ends where the next class starts
-    return [(int(areas[g]), band[ends[g] - n: ends[g]], k0[ends[g] - n: ends[g]])
-            for g, n in enumerate(np.diff(ends, prepend=0)) if n]
+    return [
+        (int(areas[g]), band[ends[g] - n : ends[g]], k0[ends[g] - n : ends[g]])
+        for g, n in enumerate(np.diff(ends, prepend=0))
+        if n
+    ]
 
 
 def _counts(packed) -> np.ndarray:

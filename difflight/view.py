@@ -61,15 +61,20 @@ def scene_payload(scene: Scene, page: str | None = None) -> dict:
     from .pipeline import params_of
 
     li, c, mat = scene.light, scene.camera, scene.material
-    both_lights = {"light_direction": np.asarray(li.direction, np.float32), "light_position": np.asarray(li.position, np.float32)}
+    both_lights = {
+        "light_direction": np.asarray(li.direction, np.float32),
+        "light_position": np.asarray(li.position, np.float32),
+    }
     params = {k: _floats(v) if np.ndim(v) else float(np.float32(v)) for k, v in params_of(scene).items()}
     params.update({k: _floats(v) for k, v in both_lights.items()})
     indexed, index = vertex_data(scene, "phong")
     flat, _ = vertex_data(scene, "flat")
     choices = LECTURE_CHOICES.get(page or "", {"models": list(MODELS), "interps": list(INTERPS)})
     # the scene's own model and interpolation are always offered (a preset with --model blinn, say)
-    choices = {"models": [x for x in MODELS if x in choices["models"] or x == mat.model],
-               "interps": [x for x in INTERPS if x in choices["interps"] or x == mat.interp]}
+    choices = {
+        "models": [x for x in MODELS if x in choices["models"] or x == mat.model],
+        "interps": [x for x in INTERPS if x in choices["interps"] or x == mat.interp],
+    }
     return {
         "source": scene.source,
         "page": page,
@@ -81,12 +86,23 @@ def scene_payload(scene: Scene, page: str | None = None) -> dict:
         "light": li.kind,
         "params": params,
         "uniforms": {k: _floats(v) for k, v in uniforms(scene, both_lights).items()},
-        "camera": {"eye": list(map(float, c.eye)), "target": list(map(float, c.target)), "up": list(map(float, c.up)),
-                   "fovy_deg": float(c.fovy_deg), "near": float(c.near), "far": float(c.far)},
-        "transform": {"translate": list(map(float, scene.translate)), "rotate_deg": list(map(float, scene.rotate_deg)),
-                      "scale": float(scene.scale)},
-        "vertices": {"indexed": {"data": _b64(indexed, np.float32), "index": _b64(index, np.uint32), "count": int(index.size)},
-                     "flat": {"data": _b64(flat, np.float32), "count": int(len(flat))}},
+        "camera": {
+            "eye": list(map(float, c.eye)),
+            "target": list(map(float, c.target)),
+            "up": list(map(float, c.up)),
+            "fovy_deg": float(c.fovy_deg),
+            "near": float(c.near),
+            "far": float(c.far),
+        },
+        "transform": {
+            "translate": list(map(float, scene.translate)),
+            "rotate_deg": list(map(float, scene.rotate_deg)),
+            "scale": float(scene.scale),
+        },
+        "vertices": {
+            "indexed": {"data": _b64(indexed, np.float32), "index": _b64(index, np.uint32), "count": int(index.size)},
+            "flat": {"data": _b64(flat, np.float32), "count": int(len(flat))},
+        },
         "ambient_by_model": {m: _floats(scene.with_overrides(model=m).material.ambient_rgb) for m in MODELS},
         "choices": {**choices, "lights": list(LIGHT_KINDS), "all_models": list(MODELS), "all_interps": list(INTERPS)},
         "presets": list(PRESETS),
@@ -172,8 +188,11 @@ class _Handler(BaseHTTPRequestHandler):
             if path == "scene.json":
                 which = query.get("preset", [None])[0] or None
                 if which is not None and which not in PRESETS:
-                    return self._send(json.dumps({"error": f"preset: expected one of {', '.join(PRESETS)}, got {which!r}"}).encode(),
-                                      "application/json", HTTPStatus.BAD_REQUEST)
+                    return self._send(
+                        json.dumps({"error": f"preset: expected one of {', '.join(PRESETS)}, got {which!r}"}).encode(),
+                        "application/json",
+                        HTTPStatus.BAD_REQUEST,
+                    )
                 return self._send(self.server.payload(which), "application/json")
             if path == "shaders.json":
                 return self._send(self.server.shaders(), "application/json")
@@ -182,8 +201,11 @@ class _Handler(BaseHTTPRequestHandler):
                     return self._not_found("no --target image was given")
                 return self._send(self.server.target, "image/png")
             if path in WEB_FILES:
-                ctype = {"js": "text/javascript", "html": "text/html", "css": "text/css"}.get(path.rsplit(".", 1)[-1]) \
-                    or mimetypes.guess_type(path)[0] or "application/octet-stream"
+                ctype = (
+                    {"js": "text/javascript", "html": "text/html", "css": "text/css"}.get(path.rsplit(".", 1)[-1])
+                    or mimetypes.guess_type(path)[0]
+                    or "application/octet-stream"
+                )
                 return self._send(_web_file(path), ctype + "; charset=utf-8")
             if path == "favicon.ico":
                 return self._send(b"", "image/x-icon", HTTPStatus.NO_CONTENT)
@@ -199,7 +221,9 @@ def read_target(path: str, scene: Scene) -> bytes:
     img = read_png(path)
     h, w = img.shape[:2]
     if (w, h) != tuple(scene.size):
-        raise InputError(f"--target {path}: expected an image of {scene.width}x{scene.height} (the scene's size), got {w}x{h}")
+        raise InputError(
+            f"--target {path}: expected an image of {scene.width}x{scene.height} (the scene's size), got {w}x{h}"
+        )
     with open(path, "rb") as fh:
         return fh.read()
 
@@ -222,8 +246,14 @@ def _stop(signum, frame):
     raise _Stop(signum)
 
 
-def serve(scene: Scene, port: int = DEFAULT_PORT, target: bytes | None = None, page: str | None = None,
-          open_browser: bool = True, query: str = "") -> int:
+def serve(
+    scene: Scene,
+    port: int = DEFAULT_PORT,
+    target: bytes | None = None,
+    page: str | None = None,
+    open_browser: bool = True,
+    query: str = "",
+) -> int:
     """Serve until SIGINT (Ctrl-C) or SIGTERM; print the URL on one line, and ``stopped`` on
     stderr at the end. Returns 0.
 

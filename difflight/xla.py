@@ -22,7 +22,6 @@ from jax import lax
 from . import fp32
 from .errors import outside_stacklevel
 
-
 # XLA's CPU backend hands matrix products and reductions to YNNPACK ("ynn" fusions). For the
 # identity products of `fence` and the short reductions of the stages, that library call is
 # slower than XLA's own loops (docs/performance.md), so difflight compiles its stages without it.
@@ -143,9 +142,12 @@ def release_near_map_limit() -> bool:
     if held <= MAPPINGS_SHARE * limit:
         return False
     jax.clear_caches()
-    warnings.warn(f"difflight: compiled programs held {held:,} memory mappings of the {limit:,} this process may "
-                  "have (vm.max_map_count): dropped them; each compiles again when next needed", RuntimeWarning,
-                  stacklevel=outside_stacklevel())
+    warnings.warn(
+        f"difflight: compiled programs held {held:,} memory mappings of the {limit:,} this process may "
+        "have (vm.max_map_count): dropped them; each compiles again when next needed",
+        RuntimeWarning,
+        stacklevel=outside_stacklevel(),
+    )
     return True
 
 
@@ -171,7 +173,7 @@ def fence(x, ndim: int = 1, product: bool = False):
         return x
     if not product and (jnp.issubdtype(x.dtype, jnp.floating) or jnp.issubdtype(x.dtype, jnp.integer)):
         return _held(x)
-    k = math.prod(x.shape[x.ndim - ndim:])
+    k = math.prod(x.shape[x.ndim - ndim :])
     y = jnp.matmul(x.reshape(-1, k), jnp.eye(k, dtype=x.dtype), precision=lax.Precision.HIGHEST)
     return y.reshape(x.shape)
 

@@ -93,8 +93,13 @@ def peak_rss_mb() -> float:
 
 
 def scene_of(mesh: dl.Mesh, size: int) -> dl.Scene:
-    return dl.Scene(mesh=mesh, size=(size, size), rotate_deg=(25.0, -35.0, 0.0), camera=dl.Camera(eye=(0.0, 0.0, 3.2)),
-                    material=dl.Material(model="phong", interp="phong"))
+    return dl.Scene(
+        mesh=mesh,
+        size=(size, size),
+        rotate_deg=(25.0, -35.0, 0.0),
+        camera=dl.Camera(eye=(0.0, 0.0, 3.2)),
+        material=dl.Material(model="phong", interp="phong"),
+    )
 
 
 def same_bytes(where: str, ours: np.ndarray, **drivers: np.ndarray) -> None:
@@ -120,15 +125,33 @@ def bench_render(rows, quick: bool, repeat: int):
                 image = dl.render_unorm8(scene)
                 cold = time.perf_counter() - t0
                 with reference.prepare(scene) as draw:
-                    same_bytes(f"{kind} {len(mesh.faces)} triangles {size}x{size}", image, prepared=draw(),
-                               per_call=reference.render(scene))
+                    same_bytes(
+                        f"{kind} {len(mesh.faces)} triangles {size}x{size}",
+                        image,
+                        prepared=draw(),
+                        per_call=reference.render(scene),
+                    )
                     (ours, gl, per_call), (ratio, ratio_per_call), n = timed_rounds(
-                        [lambda: dl.render_unorm8(scene), draw, lambda: reference.render(scene)], repeat)
+                        [lambda: dl.render_unorm8(scene), draw, lambda: reference.render(scene)], repeat
+                    )
                 covered = int(dl.coverage(scene).sum())
-                rows.append({"bench": "render", "mesh": kind, "triangles": int(len(mesh.faces)), "size": f"{size}x{size}",
-                             "covered": covered, "difflight_ms": ours * 1e3, "gl_ms": gl * 1e3, "ratio": ratio,
-                             "gl_per_call_ms": per_call * 1e3, "ratio_per_call": ratio_per_call,
-                             "rounds": n, "first_call_s": cold, "peak_rss_mb": peak_rss_mb()})
+                rows.append(
+                    {
+                        "bench": "render",
+                        "mesh": kind,
+                        "triangles": int(len(mesh.faces)),
+                        "size": f"{size}x{size}",
+                        "covered": covered,
+                        "difflight_ms": ours * 1e3,
+                        "gl_ms": gl * 1e3,
+                        "ratio": ratio,
+                        "gl_per_call_ms": per_call * 1e3,
+                        "ratio_per_call": ratio_per_call,
+                        "rounds": n,
+                        "first_call_s": cold,
+                        "peak_rss_mb": peak_rss_mb(),
+                    }
+                )
                 print(_fmt_row(rows[-1]), flush=True)
 
 
@@ -141,8 +164,15 @@ def bench_grad(rows, repeat: int):
         g = jax.jit(jax.grad(lambda q: jnp.mean((f(q) - target) ** 2)))
         cold = seconds(lambda: jax.block_until_ready(g(p)))
         warm = timed(lambda: jax.block_until_ready(g(p)), 5 * repeat)  # cheap calls: more of them, a steadier median
-        rows.append({"bench": "gradient (all material parameters)", "size": f"{size}x{size}", "triangles": 10_000,
-                     "difflight_ms": warm * 1e3, "first_call_s": cold})
+        rows.append(
+            {
+                "bench": "gradient (all material parameters)",
+                "size": f"{size}x{size}",
+                "triangles": 10_000,
+                "difflight_ms": warm * 1e3,
+                "first_call_s": cold,
+            }
+        )
         print(_fmt_row(rows[-1]), flush=True)
 
 
@@ -174,10 +204,24 @@ def bench_fit(rows, repeat: int):
     env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
     for size in (128, 256):
         anchor = anchor_ms(repeat)
-        out = subprocess.run([sys.executable, "-m", "experiments.bench", "--fit-once", str(size)], env=env, cwd=ROOT,
-                             capture_output=True, text=True, timeout=900, check=True).stdout
-        rows.append({"bench": "fit color+shininess (LM)", "size": f"{size}x{size}", "triangles": 10_000,
-                     **json.loads(out.strip().splitlines()[-1]), "gl_anchor_ms": anchor})
+        out = subprocess.run(
+            [sys.executable, "-m", "experiments.bench", "--fit-once", str(size)],
+            env=env,
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=900,
+            check=True,
+        ).stdout
+        rows.append(
+            {
+                "bench": "fit color+shininess (LM)",
+                "size": f"{size}x{size}",
+                "triangles": 10_000,
+                **json.loads(out.strip().splitlines()[-1]),
+                "gl_anchor_ms": anchor,
+            }
+        )
         print(_fmt_row(rows[-1]), flush=True)
 
 
@@ -190,8 +234,15 @@ def bench_vmap(rows, repeat: int):
         batch["shininess"] = jnp.linspace(1.0, 200.0, n)
         jax.block_until_ready(f(batch))
         t = timed(lambda: jax.block_until_ready(f(batch)), repeat)
-        rows.append({"bench": f"vmap over {n} materials", "size": "128x128", "triangles": 10_000,
-                     "difflight_ms": t * 1e3, "frames_per_s": n / t})
+        rows.append(
+            {
+                "bench": f"vmap over {n} materials",
+                "size": "128x128",
+                "triangles": 10_000,
+                "difflight_ms": t * 1e3,
+                "frames_per_s": n / t,
+            }
+        )
         print(_fmt_row(rows[-1]), flush=True)
 
 
@@ -249,8 +300,17 @@ def main(argv=None) -> int:
     print(f"peak memory (max RSS): {peak_rss_mb():.0f} MB")
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump({"machine": machine(), "date": time.strftime("%Y-%m-%d"), "rows": rows, "scaling": exps,
-                       "peak_rss_mb": peak_rss_mb()}, fh, indent=2)
+            json.dump(
+                {
+                    "machine": machine(),
+                    "date": time.strftime("%Y-%m-%d"),
+                    "rows": rows,
+                    "scaling": exps,
+                    "peak_rss_mb": peak_rss_mb(),
+                },
+                fh,
+                indent=2,
+            )
     return 0
 
 

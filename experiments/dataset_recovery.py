@@ -32,19 +32,38 @@ def main(argv=None) -> int:
     groups = collections.defaultdict(list)
     for s in res["samples"]:
         groups[(s["model"], s["interp"])].append(s)
-    print(f"# {len(res['samples'])} samples, noise {args.noise:g}, {res['devices']} device(s), {res['seconds']:.1f} s in all")
-    print("| model | interp | samples | converged | colour err median / max (1/255) | shininess or k err median / max | steps median |")
+    print(
+        f"# {len(res['samples'])} samples, noise {args.noise:g}, {res['devices']} device(s), "
+        f"{res['seconds']:.1f} s in all"
+    )
+    print(
+        "| model | interp | samples | converged | colour err median / max (1/255) "
+        "| shininess or k err median / max | steps median |"
+    )
     print("|---|---|---|---|---|---|---|")
     plot = []
     for (model, interp), ss in sorted(groups.items()):
         ce = [255 * float(np.max(np.abs(np.subtract(s["params"]["color"], s["true"]["color"])))) for s in ss]
         other = [k for k in ("shininess", "k") if k in ss[0]["params"]]
-        oe = [abs(s["params"][other[0]] - s["true"][other[0]]) / (s["true"][other[0]] if other[0] == "shininess" else 1.0)
-              for s in ss] if other else []
+        oe = (
+            [
+                abs(s["params"][other[0]] - s["true"][other[0]])
+                / (s["true"][other[0]] if other[0] == "shininess" else 1.0)
+                for s in ss
+            ]
+            if other
+            else []
+        )
         ok = sum(s["success"] for s in ss)
-        oe_s = f"{np.median(oe):.2e} / {np.max(oe):.2e} ({'relative' if other[0] == 'shininess' else 'absolute'})" if other else "-"
-        print(f"| {model} | {interp} | {len(ss)} | {ok}/{len(ss)} | {np.median(ce):.3f} / {np.max(ce):.3f} | {oe_s} | "
-              f"{int(np.median([s['steps'] for s in ss]))} |")
+        oe_s = (
+            f"{np.median(oe):.2e} / {np.max(oe):.2e} ({'relative' if other[0] == 'shininess' else 'absolute'})"
+            if other
+            else "-"
+        )
+        print(
+            f"| {model} | {interp} | {len(ss)} | {ok}/{len(ss)} | {np.median(ce):.3f} / {np.max(ce):.3f} | {oe_s} | "
+            f"{int(np.median([s['steps'] for s in ss]))} |"
+        )
         plot.append((f"{model}\n{interp}", ce))
     plt = pyplot()
     fig, a = plt.subplots(figsize=(10, 4))

@@ -23,7 +23,10 @@ def main() -> int:
     cover = dl.coverage(torus("phong", "phong", 320))
     sheet = np.concatenate([g, p, np.clip(diff * 4, 0, 255).astype(np.uint8)], axis=1)
     path = dl.write_png(out_path("gouraud_vs_phong.png"), sheet)
-    print(f"pixels that differ: {(diff.max(-1)[cover] > 0).mean():.1%} of the covered; largest difference {diff.max()} / 255")
+    print(
+        f"pixels that differ: {(diff.max(-1)[cover] > 0).mean():.1%} of the covered; "
+        f"largest difference {diff.max()} / 255"
+    )
     print(path)
     return 0
 

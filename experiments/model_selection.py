@@ -29,8 +29,9 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, default=15)
     ap.add_argument("--interp", default="phong")
     args = ap.parse_args(argv)
-    root = make_dataset("model_selection", "--n", str(args.n), "--interps", args.interp, "--noise", str(2 / 255),
-                        "--seed", "11")
+    root = make_dataset(
+        "model_selection", "--n", str(args.n), "--interps", args.interp, "--noise", str(2 / 255), "--seed", "11"
+    )
     with open(os.path.join(root, "manifest.json")) as fh:
         manifest = json.load(fh)
     models = list(dl.MODELS)

@@ -27,7 +27,10 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=4)
     args = ap.parse_args(argv)
     rows = []
-    print("| sigma (1/255) | shininess error | shininess std. error | colour error (1/255) | colour std. error (1/255) | converged |")
+    print(
+        "| sigma (1/255) | shininess error | shininess std. error | colour error (1/255) "
+        "| colour std. error (1/255) | converged |"
+    )
     print("|---|---|---|---|---|---|")
     for sigma in SIGMAS:
         es, ss, ec, sc, ok = [], [], [], [], 0
@@ -41,8 +44,12 @@ def main(argv=None) -> int:
             ec.append(float(np.abs(res.params["color"] - np.asarray(true.material.color)).mean()))
             sc.append(float(np.mean(res.stderr["color"])))
         rows.append((sigma, np.mean(es), np.mean(ss), np.mean(ec), np.mean(sc)))
-        print(f"| {sigma * 255:.0f} | {np.mean(es):.4f} | {np.mean(ss):.4f} | {np.mean(ec) * 255:.4f} | {np.mean(sc) * 255:.4f} | "
-              f"{ok}/{args.seeds} |", flush=True)
+        print(
+            f"| {sigma * 255:.0f} | {np.mean(es):.4f} | {np.mean(ss):.4f} | {np.mean(ec) * 255:.4f} "
+            f"| {np.mean(sc) * 255:.4f} | "
+            f"{ok}/{args.seeds} |",
+            flush=True,
+        )
     r = np.array(rows)
     plt = pyplot()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))

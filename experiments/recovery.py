@@ -35,13 +35,22 @@ LECTURE_LIGHT = dl.Light(kind="directional", direction=(2.0, -1.0, -1.0))
 def true_and_start(model: str, interp: str, seed: int, size: int = 96):
     """(true scene, starting scene, fitted names): random truth, start at the lecture's defaults."""
     rng = np.random.default_rng(seed)
-    base = dl.Scene(mesh=dl.builtin("sphere"), size=(size, size), camera=dl.Camera(eye=(0.0, 0.0, 3.2)),
-                    light=LECTURE_LIGHT, material=dl.Material(model=model, interp=interp))
+    base = dl.Scene(
+        mesh=dl.builtin("sphere"),
+        size=(size, size),
+        camera=dl.Camera(eye=(0.0, 0.0, 3.2)),
+        light=LECTURE_LIGHT,
+        material=dl.Material(model=model, interp=interp),
+    )
     d = np.array([2.0, -1.0, -1.0]) / np.sqrt(6.0) + rng.normal(scale=0.2, size=3)
     true = dataclasses.replace(
-        base.with_overrides(color=tuple(rng.uniform(0.2, 0.8, 3)), shininess=float(rng.uniform(10.0, 80.0)),
-                            k=float(rng.uniform(0.3, 0.9))),
-        light=dataclasses.replace(base.light, direction=tuple(d / np.linalg.norm(d))))
+        base.with_overrides(
+            color=tuple(rng.uniform(0.2, 0.8, 3)),
+            shininess=float(rng.uniform(10.0, 80.0)),
+            k=float(rng.uniform(0.3, 0.9)),
+        ),
+        light=dataclasses.replace(base.light, direction=tuple(d / np.linalg.norm(d))),
+    )
     names = FITS[model]
     defaults = dl.Material(model=model, interp=interp)  # the lecture's values
     start = true.with_overrides(**{n: getattr(defaults, n) for n in names if n in ("color", "shininess", "k")})
@@ -87,9 +96,14 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--noise", type=float, default=0.0, help="Gaussian noise sigma added to the targets (0..1 units)")
     args = ap.parse_args(argv)
-    print(f"# recovery, {time.strftime('%Y-%m-%d')}, driver {reference.driver()}, sphere {args.size}x{args.size}, "
-          f"{args.seeds} seeds, noise {args.noise:g}")
-    print("| model | interp | fitted | colour err (1/255) | shininess err | k err | light err (deg) | steps | fit s (warm) | success |")
+    print(
+        f"# recovery, {time.strftime('%Y-%m-%d')}, driver {reference.driver()}, sphere {args.size}x{args.size}, "
+        f"{args.seeds} seeds, noise {args.noise:g}"
+    )
+    print(
+        "| model | interp | fitted | colour err (1/255) | shininess err | k err | light err (deg) "
+        "| steps | fit s (warm) | success |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for model in dl.MODELS:
         for interp in ("gouraud", "phong"):
@@ -104,13 +118,17 @@ def main(argv=None) -> int:
                 steps.append(res.steps)
                 for k, v in errors(res, true).items():
                     worst[k] = max(worst.get(k, 0.0), v)
+
             def fmt(key, spec, scale=1.0):
                 return format(worst[key] * scale, spec) if key in worst else "-"
 
             med = statistics.median(times) if times else float("nan")
-            print(f"| {model} | {interp} | {', '.join(FITS[model])} | {fmt('color', '.3f', 255.0)} "
-                  f"| {fmt('shininess', '.3%')} | {fmt('k', '.4f')} | {fmt('light_direction', '.4f')} "
-                  f"| {max(steps)} | {med:.3f} | {ok}/{args.seeds} |", flush=True)
+            print(
+                f"| {model} | {interp} | {', '.join(FITS[model])} | {fmt('color', '.3f', 255.0)} "
+                f"| {fmt('shininess', '.3%')} | {fmt('k', '.4f')} | {fmt('light_direction', '.4f')} "
+                f"| {max(steps)} | {med:.3f} | {ok}/{args.seeds} |",
+                flush=True,
+            )
     return 0
 
 

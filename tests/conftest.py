@@ -1,5 +1,6 @@
-"""Shared fixtures. GL tests need the reference driver, browser tests headless Chromium: they skip with a reason on a developer's
-machine without them, and fail where DIFFLIGHT_REQUIRE_GL=1 or DIFFLIGHT_REQUIRE_BROWSER=1 (set by .ci/run)."""
+"""Shared fixtures. GL tests need the reference driver, browser tests headless Chromium: they skip
+with a reason on a developer's machine without them, and fail where DIFFLIGHT_REQUIRE_GL=1 or
+DIFFLIGHT_REQUIRE_BROWSER=1 (set by .ci/run)."""
 
 import os
 

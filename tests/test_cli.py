@@ -94,8 +94,9 @@ def console_script() -> list[str]:
 
 def run_script(*argv, cwd=None):
     env = {**os.environ, "JAX_PLATFORMS": os.environ.get("JAX_PLATFORMS", "cpu")}
-    return subprocess.run(console_script() + [str(a) for a in argv], capture_output=True, text=True, cwd=cwd, env=env,
-                          timeout=300)
+    return subprocess.run(
+        console_script() + [str(a) for a in argv], capture_output=True, text=True, cwd=cwd, env=env, timeout=300
+    )
 
 
 # --- render ----------------------------------------------------------------------------------
@@ -151,8 +152,9 @@ def test_options_toon_flat_color_ambient_size(capsys, scene_file, out_dir):
     assert rc == 0, err
     img = read(out)
     assert img.shape == (30, 40, 3)  # 40x30 is width x height
-    scene = dl.load_scene(scene_file).with_overrides(model="toon", interp="flat", color=(1.0, 0.0, 0.0),
-                                                     ambient=(0.2, 0.2, 0.2), size=(40, 30))
+    scene = dl.load_scene(scene_file).with_overrides(
+        model="toon", interp="flat", color=(1.0, 0.0, 0.0), ambient=(0.2, 0.2, 0.2), size=(40, 30)
+    )
     np.testing.assert_array_equal(img, expected_png(scene))
     cov = dl.coverage(scene)
     # ambient 0.2 on every channel, plus red times a toon level: green and blue are the ambient alone
@@ -204,7 +206,9 @@ def test_one_number_ambient_is_grey(capsys, scene_file, out_dir):
 
 def test_unknown_keys_warn_on_one_line(capsys, tmp_path, out_dir):
     path = tmp_path / "extra.toml"
-    path.write_text(SCENE.replace("[camera]", "[camera]\nzoom = 2.0").replace("[material]", "[material]\nglossiness = 1"))
+    path.write_text(
+        SCENE.replace("[camera]", "[camera]\nzoom = 2.0").replace("[material]", "[material]\nglossiness = 1")
+    )
     out = out_dir / "out.png"
     rc, stdout, err = run(capsys, "render", path, "-o", out)
     assert rc == 0, err
@@ -227,7 +231,9 @@ def write_mesh_scene(tmp_path, mesh_name, content):
     else:
         mesh.write_text(content)
     path = tmp_path / f"uses-{mesh_name}.toml"
-    path.write_text(SCENE.replace('builtin = "sphere"\nresolution = { stacks = 8, slices = 16 }', f'path = "{mesh_name}"'))
+    path.write_text(
+        SCENE.replace('builtin = "sphere"\nresolution = { stacks = 8, slices = 16 }', f'path = "{mesh_name}"')
+    )
     return path
 
 
@@ -292,8 +298,11 @@ def test_scene_with_bad_value(capsys, tmp_path, out_dir):
         ("nan.obj", "v nan 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", ["nan.obj", "finite"]),
         ("points.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\n", ["points.obj", "face"]),
         ("mesh.xyz", "v 0 0 0\n", ["mesh.xyz"]),
-        ("truncated.stl", b"binary STL".ljust(80) + (12).to_bytes(4, "little") + np.random.default_rng(4).bytes(300),
-         ["truncated.stl", "expected a valid STL", "684 bytes for the 12 triangles"]),
+        (
+            "truncated.stl",
+            b"binary STL".ljust(80) + (12).to_bytes(4, "little") + np.random.default_rng(4).bytes(300),
+            ["truncated.stl", "expected a valid STL", "684 bytes for the 12 triangles"],
+        ),
     ],
     ids=["corrupt-obj", "corrupt-ply", "corrupt-glb", "nan-vertices", "no-faces", "unknown-suffix", "truncated-stl"],
 )
@@ -351,7 +360,9 @@ def test_script_bad_size_and_nan_mesh(tmp_path, scene_file):
     path = write_mesh_scene(tmp_path, "nan.obj", "v nan 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
     p = run_script("render", path, "-o", out)
     assert p.returncode == 2 and "Traceback" not in p.stderr
-    assert len(p.stderr.strip().splitlines()) == 1 and p.stderr.startswith("difflight: error:") and "nan.obj" in p.stderr
+    assert (
+        len(p.stderr.strip().splitlines()) == 1 and p.stderr.startswith("difflight: error:") and "nan.obj" in p.stderr
+    )
     assert not out.exists()
 
 
@@ -412,13 +423,23 @@ def test_version(capsys):
 def run_without(modules, *argv):
     """The command line in a process of its own where ``modules`` cannot be imported (as without
     the extra that brings them)."""
-    code = ("import sys; sys.modules.update(dict.fromkeys(sys.argv[1].split(), None)); "
-            "from difflight.cli import main; sys.exit(main(sys.argv[2:]))")
+    code = (
+        "import sys; sys.modules.update(dict.fromkeys(sys.argv[1].split(), None)); "
+        "from difflight.cli import main; sys.exit(main(sys.argv[2:]))"
+    )
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    env = {**os.environ, "JAX_PLATFORMS": os.environ.get("JAX_PLATFORMS", "cpu"),
-           "PYTHONPATH": root + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    return subprocess.run([sys.executable, "-c", code, " ".join(modules), *map(str, argv)], capture_output=True,
-                          text=True, env=env, timeout=300)
+    env = {
+        **os.environ,
+        "JAX_PLATFORMS": os.environ.get("JAX_PLATFORMS", "cpu"),
+        "PYTHONPATH": root + os.pathsep + os.environ.get("PYTHONPATH", ""),
+    }
+    return subprocess.run(
+        [sys.executable, "-c", code, " ".join(modules), *map(str, argv)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
 
 
 @pytest.mark.parametrize("argv", [["ex11_02", "--size", "32x32"], ["--matrix", "--quick"]], ids=["scene", "matrix"])
@@ -446,8 +467,9 @@ def test_builtin_mesh_beyond_memory_is_refused_up_front(capsys, tmp_path, out_di
     path.write_text(SCENE.replace("stacks = 8, slices = 16", "stacks = 100000, slices = 100000"))
     out = out_dir / "out.png"
     rc, stdout, err = run(capsys, "render", path, "-o", out)
-    assert_user_error(rc, err, out, "built-in sphere", "stacks = 100000, slices = 100000", "fits in memory",
-                      "19999800000 triangles")
+    assert_user_error(
+        rc, err, out, "built-in sphere", "stacks = 100000, slices = 100000", "fits in memory", "19999800000 triangles"
+    )
     assert stdout == ""
 
 
@@ -459,9 +481,11 @@ def bad_images(tmp_path):
     (tmp_path / "text.png").write_text("not an image\n")
     (tmp_path / "truncated.png").write_bytes(png[: len(png) // 2])
     (tmp_path / "empty.png").write_bytes(b"")
-    return [("text.png", "expected a PNG file, got a file that is not one"),
-            ("truncated.png", "expected a readable PNG, got a damaged one"),
-            ("empty.png", "expected a PNG file, got an empty file")]
+    return [
+        ("text.png", "expected a PNG file, got a file that is not one"),
+        ("truncated.png", "expected a readable PNG, got a damaged one"),
+        ("empty.png", "expected a PNG file, got an empty file"),
+    ]
 
 
 def test_bad_target_image_for_fit_and_landscape(capsys, tmp_path, scene_file, out_dir):
@@ -469,9 +493,24 @@ def test_bad_target_image_for_fit_and_landscape(capsys, tmp_path, scene_file, ou
     images.mkdir()
     for name, words in bad_images(images):
         target = images / name
-        for argv, out in ((["fit", target, scene_file, "-o", out_dir / "fitted.png"], out_dir / "fitted.png"),
-                          (["landscape", scene_file, "--target", target, "--param", "shininess", "--range", "1:50",
-                            "-o", out_dir / "ls"], out_dir / "ls")):
+        for argv, out in (
+            (["fit", target, scene_file, "-o", out_dir / "fitted.png"], out_dir / "fitted.png"),
+            (
+                [
+                    "landscape",
+                    scene_file,
+                    "--target",
+                    target,
+                    "--param",
+                    "shininess",
+                    "--range",
+                    "1:50",
+                    "-o",
+                    out_dir / "ls",
+                ],
+                out_dir / "ls",
+            ),
+        ):
             rc, stdout, err = run(capsys, *argv)
             assert_user_error(rc, err, out, str(target), words)
             assert stdout == "", stdout

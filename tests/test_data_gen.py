@@ -59,7 +59,11 @@ def test_layout_and_manifest(dataset, gl):
     for i, s in enumerate(man["samples"]):
         sid = f"sample_{i:05d}"
         assert s["id"] == sid
-        for key, name in (("scene", "scene.toml"), ("target_gl", "target_gl.png"), ("target_difflight", "target_difflight.png")):
+        for key, name in (
+            ("scene", "scene.toml"),
+            ("target_gl", "target_gl.png"),
+            ("target_difflight", "target_difflight.png"),
+        ):
             assert s[key] == f"{sid}/{name}"
             assert os.path.isfile(out / s[key])
         assert sorted(os.listdir(out / sid)) == ["scene.toml", "target_difflight.png", "target_gl.png"]
@@ -215,8 +219,13 @@ def test_bad_out_folders(tmp_path, capsys):
 
 def test_command_line_module(tmp_path):
     out = tmp_path / "out"
-    r = subprocess.run([sys.executable, "-m", "data_gen.make", "--out", str(out), "--n", "0"], cwd=ROOT,
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "data_gen.make", "--out", str(out), "--n", "0"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 2
     assert r.stderr.strip().splitlines() == ["data_gen: error: --n: expected an integer >= 1, got 0"]
     assert not out.exists()

@@ -18,16 +18,40 @@ def dataset(tmp_path_factory, gl):
     """24 samples: groups of up to 3, so two devices get two fits of a group each (the case that
     hung: `difflight.dataset._solve_rows`), and groups of one."""
     d = tmp_path_factory.mktemp("ds") / "ds"
-    r = subprocess.run([sys.executable, "-m", "data_gen.make", "--out", str(d), "--n", "24", "--size", "48x48",
-                        "--seed", "5", "--quiet"], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "data_gen.make",
+            "--out",
+            str(d),
+            "--n",
+            "24",
+            "--size",
+            "48x48",
+            "--seed",
+            "5",
+            "--quiet",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr
     return d
 
 
 def _run(dataset, out, devices):
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}"}
-    r = subprocess.run([sys.executable, "-m", "difflight.cli", "fit-dataset", str(dataset), "--json", str(out)],
-                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)  # a hang fails
+    r = subprocess.run(
+        [sys.executable, "-m", "difflight.cli", "fit-dataset", str(dataset), "--json", str(out)],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )  # a hang fails
     assert r.returncode == 0, r.stdout + r.stderr
     assert f"on {devices} device(s)" in r.stdout
     return json.loads(out.read_text())
@@ -42,7 +66,11 @@ def test_two_devices_give_the_same_fits_as_one(dataset, tmp_path):
         assert a["success"] and b["success"], (a, b)
         assert (a["params"], a["steps"], a["loss"]) == (b["params"], b["steps"], b["loss"]), (a, b)
         for k in a["params"]:
-            np.testing.assert_allclose(a["params"][k], a["true"][k], atol=2 / 255 if k == "color" else 0.02 * max(1.0, abs(np.max(a["true"][k]))))
+            np.testing.assert_allclose(
+                a["params"][k],
+                a["true"][k],
+                atol=2 / 255 if k == "color" else 0.02 * max(1.0, abs(np.max(a["true"][k]))),
+            )
 
 
 def test_fit_dataset_bad_folder_exit_2(tmp_path, capsys):

@@ -22,8 +22,14 @@ LIGHTS = {"directional": dl.Light(kind="directional"), "point": dl.Light(kind="p
 
 
 def small_scene(model, interp, light="directional", size=(24, 24)):
-    return dl.Scene(mesh=SPHERE, size=size, rotate_deg=(20.0, 30.0, 0.0), camera=dl.Camera(eye=(0.0, 0.0, 3.0)),
-                    light=LIGHTS[light], material=dl.Material(model=model, interp=interp, color=(0.6, 0.4, 0.3)))
+    return dl.Scene(
+        mesh=SPHERE,
+        size=size,
+        rotate_deg=(20.0, 30.0, 0.0),
+        camera=dl.Camera(eye=(0.0, 0.0, 3.0)),
+        light=LIGHTS[light],
+        material=dl.Material(model=model, interp=interp, color=(0.6, 0.4, 0.3)),
+    )
 
 
 # --- gradients against central finite differences in float64 ----------------------------------
@@ -39,8 +45,17 @@ def test_gradient_matches_central_differences(model, interp, light):
     fixed = pipeline.fixed_of(scene)
     cfg = scene.shading
     p0 = pipeline.params_of(scene)
-    target = pipeline.shade(cfg, fixed, {**p0, "color": jnp.array([0.3, 0.5, 0.45]), "shininess": jnp.float32(12.0),
-                                           "k": jnp.float32(0.4), "toon_levels": jnp.array([0.9, 0.6, 0.3, 0.1])})
+    target = pipeline.shade(
+        cfg,
+        fixed,
+        {
+            **p0,
+            "color": jnp.array([0.3, 0.5, 0.45]),
+            "shininess": jnp.float32(12.0),
+            "k": jnp.float32(0.4),
+            "toon_levels": jnp.array([0.9, 0.6, 0.3, 0.1]),
+        },
+    )
     names = sorted(F.used_parameters(scene))
     p = {**p0, "shininess": jnp.float32(18.0), "k": jnp.float32(0.55), "ambient": jnp.array([0.05, 0.08, 0.02])}
 
@@ -58,7 +73,9 @@ def test_gradient_matches_central_differences(model, interp, light):
             v = rng.normal(size=np.shape(p[name]))
             v = v / np.linalg.norm(v)
             h = 1e-6
-            fd = (float(loss64({**p64, name: p64[name] + h * v})) - float(loss64({**p64, name: p64[name] - h * v}))) / (2 * h)
+            fd = (float(loss64({**p64, name: p64[name] + h * v})) - float(loss64({**p64, name: p64[name] - h * v}))) / (
+                2 * h
+            )
             g = float(np.sum(np.asarray(grad[name], np.float64) * v))
             assert np.isfinite(g)
             assert g == pytest.approx(fd, rel=2e-2, abs=1e-6), (name, g, fd)
@@ -122,7 +139,8 @@ def test_fit_takes_a_configured_optimistix_solver():
     solve already compiled."""
     events = []
     jax.monitoring.register_event_duration_secs_listener(
-        lambda name, *a, **k: events.append(name) if name == "/jax/core/compile/backend_compile_duration" else None)
+        lambda name, *a, **k: events.append(name) if name == "/jax/core/compile/backend_compile_duration" else None
+    )
     scene = small_scene("phong", "phong", size=(32, 32))
     true = scene.with_overrides(shininess=40.0, color=(0.3, 0.5, 0.6))
     target = dl.to_unorm8(dl.render(true))
@@ -145,11 +163,16 @@ def test_fit_takes_a_configured_optimistix_solver():
     assert loose.steps < tight.steps, (loose.steps, tight.steps)
 
 
-@pytest.mark.parametrize("bad", ["newton", "LM", None, 3, optx.Newton(rtol=1e-4, atol=1e-6), optx.LevenbergMarquardt],
-                         ids=["newton", "LM", "None", "3", "root-finder", "class"])
+@pytest.mark.parametrize(
+    "bad",
+    ["newton", "LM", None, 3, optx.Newton(rtol=1e-4, atol=1e-6), optx.LevenbergMarquardt],
+    ids=["newton", "LM", "None", "3", "root-finder", "class"],
+)
 def test_fit_refuses_a_solver_that_is_neither_a_name_nor_an_optimistix_solver(phong_scene, bad):
     target = dl.to_unorm8(dl.render(phong_scene))
-    with pytest.raises(dl.InputError, match=r"^solver: expected one of lm, gauss-newton, dogleg, bfgs or an optimistix"):
+    with pytest.raises(
+        dl.InputError, match=r"^solver: expected one of lm, gauss-newton, dogleg, bfgs or an optimistix"
+    ):
         F.fit(phong_scene, target, fit=["color"], solver=bad)
 
 
@@ -159,18 +182,33 @@ def test_a_fits_shading_and_a_batched_one_give_the_renders_values(model):
     `vmap` over parameters (the landscapes) are the render's, bit for bit, for every model,
     interpolation and light: the driver's rounding must hold in every compiled context, not only
     in the render's (an FMA that XLA contracts in one program and not in another would not)."""
-    names = {"phong": ("color", "shininess"), "blinn": ("color", "shininess"), "minnaert": ("color", "k")}.get(model, ("color",))
+    names = {"phong": ("color", "shininess"), "blinn": ("color", "shininess"), "minnaert": ("color", "k")}.get(
+        model, ("color",)
+    )
     for interp in ("gouraud", "phong", "flat"):
         for light in ("directional", "point"):
-            scene = dl.Scene(mesh=dl.builtin("sphere"), size=(40, 32), material=dl.Material(model=model, interp=interp),
-                             light=dl.Light(kind=light), camera=dl.Camera(eye=(0.0, 0.0, 1.9)))  # near enough to clip
+            scene = dl.Scene(
+                mesh=dl.builtin("sphere"),
+                size=(40, 32),
+                material=dl.Material(model=model, interp=interp),
+                light=dl.Light(kind=light),
+                camera=dl.Camera(eye=(0.0, 0.0, 1.9)),
+            )  # near enough to clip
             f = dl.renderer(scene)
             want = np.asarray(f({}))
             base = pipeline.params_of(scene)
             names_l = names + (("light_direction",) if light == "directional" else ("light_position",))
             theta = {n: base[n] for n in names_l}
-            problem = F.Problem(scene.shading, names_l, F.solver_of("lm"), 1, f.fixed, base,
-                                jnp.zeros(want.shape, jnp.float32), jnp.ones(want.shape[:2], jnp.float32))
+            problem = F.Problem(
+                scene.shading,
+                names_l,
+                F.solver_of("lm"),
+                1,
+                f.fixed,
+                base,
+                jnp.zeros(want.shape, jnp.float32),
+                jnp.ones(want.shape[:2], jnp.float32),
+            )
             _, _, img = jax.jit(F._value_and_jacobian)(problem, theta)
             np.testing.assert_array_equal(np.asarray(img), want, err_msg=f"{model}/{interp}/{light}: fit")
             batch = jax.jit(jax.vmap(f))({n: jnp.stack([base[n]] * 2) for n in names_l})
@@ -186,16 +224,19 @@ def test_multistart_keeps_the_best_and_reports_it():
     assert abs(float(res.params["shininess"]) - 60.0) / 60.0 < 0.02
 
 
-@pytest.mark.parametrize("solver,names", [(s, ("color", "shininess")) for s in F.SOLVERS]
-                         + [("lm", ("color", "light_direction"))])
+@pytest.mark.parametrize(
+    "solver,names", [(s, ("color", "shininess")) for s in F.SOLVERS] + [("lm", ("color", "light_direction"))]
+)
 def test_result_describes_the_returned_parameters(solver, names):
     """The image, loss and standard errors are those of the returned parameters, also when the
     fit stops early (optimistix's own ``aux`` is that of the accepted point before the last):
     the image is the render of those parameters, the loss its mean squared error, the standard
     errors those of a Jacobian taken here, by ``jax.jacfwd`` of the renderer."""
     scene = small_scene("phong", "phong", size=(32, 32))
-    true = dataclasses.replace(scene.with_overrides(shininess=60.0, color=(0.2, 0.5, 0.7)),
-                               light=dl.Light(kind="directional", direction=(-0.3, 0.5, 1.0)))
+    true = dataclasses.replace(
+        scene.with_overrides(shininess=60.0, color=(0.2, 0.5, 0.7)),
+        light=dl.Light(kind="directional", direction=(-0.3, 0.5, 1.0)),
+    )
     target = dl.render(true)
     for steps in (3, 64):
         res = F.fit(scene, target, fit=list(names), solver=solver, max_steps=steps)
@@ -213,7 +254,8 @@ def test_result_describes_the_returned_parameters(solver, names):
 def test_second_fit_does_not_compile_again():
     events = []
     jax.monitoring.register_event_duration_secs_listener(
-        lambda name, *a, **k: events.append(name) if name == "/jax/core/compile/backend_compile_duration" else None)
+        lambda name, *a, **k: events.append(name) if name == "/jax/core/compile/backend_compile_duration" else None
+    )
     scene = small_scene("phong", "phong", size=(32, 32))
     target = dl.to_unorm8(dl.render(scene.with_overrides(shininess=40.0)))
     F.fit(scene, target, fit=["shininess"])
@@ -248,8 +290,13 @@ def test_first_fit_compiles_each_program_once():
     """A process's first render and fit compile some programs ahead, on a worker thread, while
     they trace others (`xla.ahead`): each is compiled once, and the calls that follow find it,
     none compiled again with the same shapes."""
-    r = subprocess.run([sys.executable, "-c", FIRST_FIT], capture_output=True, text=True, timeout=600,
-                       env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    r = subprocess.run(
+        [sys.executable, "-c", FIRST_FIT],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env={**os.environ, "JAX_PLATFORMS": "cpu"},
+    )
     assert r.returncode == 0, r.stderr
     compiled = r.stdout.splitlines()
     names = {line.split("(")[1].split(")")[0] for line in compiled}
@@ -308,11 +355,25 @@ def _cli(argv, capsys):
 def test_cli_fit_writes_table_json_and_images(phong_scene, tmp_path, capsys):
     true = phong_scene.with_overrides(color=(0.3, 0.6, 0.5), shininess=25.0)
     scene_file = tmp_path / "s.toml"
-    scene_file.write_text('size = [32, 32]\n[mesh]\nbuiltin = "sphere"\nrotate_deg = [20.0, 30.0, 0.0]\n'
-                          '[camera]\neye = [0.0, 0.0, 3.0]\n[material]\nmodel = "phong"\ninterp = "phong"\ncolor = [0.6, 0.4, 0.3]\n')
+    scene_file.write_text(
+        'size = [32, 32]\n[mesh]\nbuiltin = "sphere"\nrotate_deg = [20.0, 30.0, 0.0]\n'
+        '[camera]\neye = [0.0, 0.0, 3.0]\n[material]\nmodel = "phong"\ninterp = "phong"\ncolor = [0.6, 0.4, 0.3]\n'
+    )
     dl.write_png(tmp_path / "t.png", dl.to_unorm8(dl.render(true)))
-    rc, out, err = _cli([ "fit", str(tmp_path / "t.png"), str(scene_file), "--fit", "color,shininess",
-                          "--json", str(tmp_path / "r.json"), "-o", str(tmp_path / "f.png")], capsys)
+    rc, out, err = _cli(
+        [
+            "fit",
+            str(tmp_path / "t.png"),
+            str(scene_file),
+            "--fit",
+            "color,shininess",
+            "--json",
+            str(tmp_path / "r.json"),
+            "-o",
+            str(tmp_path / "f.png"),
+        ],
+        capsys,
+    )
     assert rc == 0, err
     assert "shininess" in out and "std. error" in out
     doc = json.loads((tmp_path / "r.json").read_text())
@@ -322,12 +383,15 @@ def test_cli_fit_writes_table_json_and_images(phong_scene, tmp_path, capsys):
     assert (tmp_path / "f.png").exists() and (tmp_path / "f-residual.png").exists()
 
 
-@pytest.mark.parametrize("bad", [
-    ["--fit", "k"],                       # not used by phong
-    ["--fit", "colour"],                  # unknown name
-    ["--solver", "newton"],
-    ["--size", "16x16"],                  # target of the wrong size
-])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        ["--fit", "k"],  # not used by phong
+        ["--fit", "colour"],  # unknown name
+        ["--solver", "newton"],
+        ["--size", "16x16"],  # target of the wrong size
+    ],
+)
 def test_cli_fit_bad_input_exit_2_one_line(phong_scene, tmp_path, capsys, bad):
     dl.write_png(tmp_path / "t.png", dl.to_unorm8(dl.render(phong_scene)))
     scene_file = tmp_path / "s.toml"

@@ -18,7 +18,7 @@ N = 200_000
 def xyz():
     rng = np.random.default_rng(7)
     scale = (10.0 ** rng.uniform(-6, 6, (3, N))).astype(np.float32)
-    return tuple((rng.standard_normal((3, N)).astype(np.float32) * scale))
+    return tuple(rng.standard_normal((3, N)).astype(np.float32) * scale)
 
 
 def test_product_is_not_fused_into_the_following_add(xyz):
@@ -87,7 +87,9 @@ def test_fmuladd_rounds_as_llvm_fmuladd_on_this_cpu(xyz, quick):
     row = want(x, b[:8], c[:8])
     np.testing.assert_array_equal(np.asarray(jax.vmap(fp32.fmuladd, in_axes=(0, None, None))(x, b[:8], c[:8])), row)
     np.testing.assert_array_equal(np.asarray(fp32.fmuladd(x, b[:8], c[:8])), row)  # eager: the same
-    g = jax.grad(lambda x, y, z: fp32.fmuladd(x, y, z), argnums=(0, 1, 2))(jnp.float32(2.0), jnp.float32(3.0), jnp.float32(5.0))
+    g = jax.grad(lambda x, y, z: fp32.fmuladd(x, y, z), argnums=(0, 1, 2))(
+        jnp.float32(2.0), jnp.float32(3.0), jnp.float32(5.0)
+    )
     assert [float(v) for v in g] == [3.0, 2.0, 1.0]
 
 
@@ -112,8 +114,10 @@ def test_primitives_broadcast_and_batch_as_numpy():
         np.testing.assert_array_equal(np.asarray(jax.vmap(f, in_axes=(0, None))(a, b)), ref(a, b))
         np.testing.assert_array_equal(np.asarray(jax.vmap(f, in_axes=(None, 0))(b, a)), ref(b, a))
         np.testing.assert_array_equal(np.asarray(jax.vmap(lambda x: f(x, c))(a)), ref(a, c))
-        np.testing.assert_array_equal(np.asarray(jax.vmap(jax.vmap(f, in_axes=(0, None)), in_axes=(None, 0))(b, a)),
-                                      ref(b[None, :, None], a[:, None, :]))
+        np.testing.assert_array_equal(
+            np.asarray(jax.vmap(jax.vmap(f, in_axes=(0, None)), in_axes=(None, 0))(b, a)),
+            ref(b[None, :, None], a[:, None, :]),
+        )
     want = (a.astype(np.float64) * b + c).astype(np.float32)
     np.testing.assert_array_equal(np.asarray(jax.vmap(fp32.fma, in_axes=(0, None, None))(a, b, c)), want)
     np.testing.assert_array_equal(np.asarray(jax.vmap(fp32.sqrt)(np.abs(a))), np.sqrt(np.abs(a)))

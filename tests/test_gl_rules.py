@@ -45,7 +45,9 @@ def gl_draw(gl, clip, faces, size, colors=None):
     col = np.repeat(np.asarray(colors, np.float32), 3, axis=0)
     vbo = ctx.buffer(np.concatenate([pos, col], 1).astype(np.float32).tobytes())
     vao = ctx.vertex_array(prog, [(vbo, "4f 3f", "aClip", "aColor")])
-    fbo = ctx.framebuffer(color_attachments=[ctx.renderbuffer((w, h), 4)], depth_attachment=ctx.depth_renderbuffer((w, h)))
+    fbo = ctx.framebuffer(
+        color_attachments=[ctx.renderbuffer((w, h), 4)], depth_attachment=ctx.depth_renderbuffer((w, h))
+    )
     fbo.use()
     ctx.viewport = (0, 0, w, h)
     ctx.enable(moderngl.DEPTH_TEST)
@@ -84,7 +86,10 @@ def assert_same(gl, clip, faces, size):
     theirs = gl_tri(gl, clip, faces, size)
     ours = ours_tri(clip, faces, size)
     bad = np.argwhere(theirs != ours)
-    assert len(bad) == 0, f"{len(bad)} pixels differ, e.g. (row, col) {bad[:5].tolist()}: ours {ours[tuple(bad[0])]} driver {theirs[tuple(bad[0])]}"
+    assert len(bad) == 0, (
+        f"{len(bad)} pixels differ, e.g. (row, col) {bad[:5].tolist()}: "
+        f"ours {ours[tuple(bad[0])]} driver {theirs[tuple(bad[0])]}"
+    )
     return ours
 
 

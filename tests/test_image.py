@@ -31,14 +31,20 @@ def test_grey_and_16_bit_become_8_bit_rgb(tmp_path):
 
 def bad_files(tmp_path):
     png = iio.imwrite("<bytes>", rgba(), extension=".png")
-    files = {"text.png": b"not an image\n", "empty.png": b"", "truncated.png": png[: len(png) // 2],
-             "header-only.png": png[:20]}
+    files = {
+        "text.png": b"not an image\n",
+        "empty.png": b"",
+        "truncated.png": png[: len(png) // 2],
+        "header-only.png": png[:20],
+    }
     for name, data in files.items():
         (tmp_path / name).write_bytes(data)
-    return [("text.png", "expected a PNG file, got a file that is not one (it does not start with PNG's signature)"),
-            ("empty.png", "expected a PNG file, got an empty file"),
-            ("truncated.png", "expected a readable PNG, got a damaged one: "),
-            ("header-only.png", "expected a readable PNG, got a damaged one: ")]
+    return [
+        ("text.png", "expected a PNG file, got a file that is not one (it does not start with PNG's signature)"),
+        ("empty.png", "expected a PNG file, got an empty file"),
+        ("truncated.png", "expected a readable PNG, got a damaged one: "),
+        ("header-only.png", "expected a readable PNG, got a damaged one: "),
+    ]
 
 
 def test_bad_files_are_one_line_naming_the_file(tmp_path, recwarn):

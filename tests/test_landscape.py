@@ -28,9 +28,33 @@ def _rows(path):
 def test_shininess_landscape_minimum_and_derivative(setup, capsys):
     scene, true, d = setup
     scene = scene.with_overrides(color=true.material.color)
-    rc = main(["landscape", "ex11_02", "--model", "phong", "--interp", "phong", "--size", "48x48", "--color", "0.25,0.6,0.9",
-               "--target", str(d / "t.png"), "--param", "shininess", "--range", "1:200", "--steps", "120", "--log",
-               "--true", "30", "-o", str(d / "out")])
+    rc = main(
+        [
+            "landscape",
+            "ex11_02",
+            "--model",
+            "phong",
+            "--interp",
+            "phong",
+            "--size",
+            "48x48",
+            "--color",
+            "0.25,0.6,0.9",
+            "--target",
+            str(d / "t.png"),
+            "--param",
+            "shininess",
+            "--range",
+            "1:200",
+            "--steps",
+            "120",
+            "--log",
+            "--true",
+            "30",
+            "-o",
+            str(d / "out"),
+        ]
+    )
     assert rc == 0, capsys.readouterr().err
     rows = _rows(d / "out" / "landscape.csv")
     assert rows[0] == ["shininess", "loss", "dloss_dshininess"] and len(rows) == 121
@@ -65,12 +89,15 @@ def test_second_landscape_of_the_same_shapes_does_not_compile_again(setup):
     scene, true, d = setup
     events = []
     jax.monitoring.register_event_duration_secs_listener(
-        lambda name, *a, **k: events.append(name) if name == "/jax/core/compile/backend_compile_duration" else None)
+        lambda name, *a, **k: events.append(name) if name == "/jax/core/compile/backend_compile_duration" else None
+    )
     target = dl.read_png(d / "t.png")
     first, _ = ls.landscape(scene, target, ["shininess"], np.geomspace(1, 200, 24))
     n = len(events)
     assert n > 0
-    other, _ = ls.landscape(scene.with_overrides(color=true.material.color), target, ["shininess"], np.geomspace(2, 100, 24))
+    other, _ = ls.landscape(
+        scene.with_overrides(color=true.material.color), target, ["shininess"], np.geomspace(2, 100, 24)
+    )
     assert len(events) == n, f"{len(events) - n} new compilations"
     assert not np.array_equal(first, other)
 
@@ -84,17 +111,33 @@ def test_minnaert_k_landscape():
     assert np.all(np.isfinite(grad))
 
 
-@pytest.mark.parametrize("bad", [
-    ["--param", "k"],                                 # phong does not use k
-    ["--param", "nope"],
-    ["--param", "shininess", "--range", "5"],
-    ["--param", "shininess", "--range", "0:10", "--log"],
-    ["--param", "color.r,shininess", "--range", "0:1"],  # one range for two parameters
-])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        ["--param", "k"],  # phong does not use k
+        ["--param", "nope"],
+        ["--param", "shininess", "--range", "5"],
+        ["--param", "shininess", "--range", "0:10", "--log"],
+        ["--param", "color.r,shininess", "--range", "0:1"],  # one range for two parameters
+    ],
+)
 def test_bad_landscape_input_exit_2(setup, capsys, bad):
     scene, true, d = setup
-    argv = ["landscape", "ex11_02", "--model", "phong", "--size", "48x48", "--target", str(d / "t.png"),
-            "--range", "1:100", "-o", str(d / "bad"), *bad]
+    argv = [
+        "landscape",
+        "ex11_02",
+        "--model",
+        "phong",
+        "--size",
+        "48x48",
+        "--target",
+        str(d / "t.png"),
+        "--range",
+        "1:100",
+        "-o",
+        str(d / "bad"),
+        *bad,
+    ]
     assert main(argv) == 2
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert len(err) == 1 and err[0].startswith("difflight: error:")

@@ -233,12 +233,21 @@ def test_torus_faces_in_their_documented_order(major, minor):
     assert len(m.faces) == 2 * major * minor
 
 
-@pytest.mark.parametrize("name,resolution,words", [
-    ("sphere", {"stacks": 100_000, "slices": 100_000},
-     ["sphere", "stacks = 100000, slices = 100000", "19999800000 triangles"]),
-    ("torus", {"major": 100_000, "minor": 100_000},
-     ["torus", "major = 100000, minor = 100000", "20000000000 triangles"]),
-])
+@pytest.mark.parametrize(
+    "name,resolution,words",
+    [
+        (
+            "sphere",
+            {"stacks": 100_000, "slices": 100_000},
+            ["sphere", "stacks = 100000, slices = 100000", "19999800000 triangles"],
+        ),
+        (
+            "torus",
+            {"major": 100_000, "minor": 100_000},
+            ["torus", "major = 100000, minor = 100000", "20000000000 triangles"],
+        ),
+    ],
+)
 def test_builtin_resolution_beyond_memory_is_refused_up_front(name, resolution, words):
     with pytest.raises(dl.InputError) as exc:
         dl.builtin(name, **resolution)

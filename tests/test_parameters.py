@@ -14,9 +14,16 @@ from difflight.parameters import PARAMETERS
 from difflight.reflect import LIGHT_KINDS, MODELS, REFLECTION
 
 # a value of each parameter other than the scene's below, that moves some pixel of a sphere
-OTHER = {"color": (0.2, 0.7, 0.5), "ambient": (0.3, 0.2, 0.1), "shininess": 5.0, "k": 0.2,
-         "toon_levels": (0.8, 0.5, 0.3, 0.1), "toon_thresholds": (0.9, 0.45, 0.15),
-         "light_direction": (-1.0, -1.0, -2.0), "light_position": (-1.0, 2.0, 3.0)}
+OTHER = {
+    "color": (0.2, 0.7, 0.5),
+    "ambient": (0.3, 0.2, 0.1),
+    "shininess": 5.0,
+    "k": 0.2,
+    "toon_levels": (0.8, 0.5, 0.3, 0.1),
+    "toon_thresholds": (0.9, 0.45, 0.15),
+    "light_direction": (-1.0, -1.0, -2.0),
+    "light_position": (-1.0, 2.0, 3.0),
+}
 
 
 def test_the_lists_of_names_are_the_tables():
@@ -36,8 +43,11 @@ def test_the_lists_of_names_are_the_tables():
         assert p.section in ("material", "light"), p
     for model in MODELS:
         for light in LIGHT_KINDS:
-            scene = dl.Scene(mesh=dl.builtin("sphere", stacks=4, slices=4), light=dl.Light(kind=light),
-                             material=dl.Material(model=model))
+            scene = dl.Scene(
+                mesh=dl.builtin("sphere", stacks=4, slices=4),
+                light=dl.Light(kind=light),
+                material=dl.Material(model=model),
+            )
             read = {p.name for p in PARAMETERS if model in p.models and light in p.lights}
             assert set(parameters.read_by(model, light)) == read
             assert fitting.used_parameters(scene) == {n for n in read if parameters.BY_NAME[n].fittable}
@@ -45,8 +55,9 @@ def test_the_lists_of_names_are_the_tables():
 
 @pytest.mark.parametrize("light", LIGHT_KINDS)
 def test_params_of_reads_each_parameter_from_its_scene_field(light):
-    scene = dl.Scene(mesh=dl.builtin("sphere", stacks=4, slices=4), light=dl.Light(kind=light),
-                     material=dl.Material(model="phong"))
+    scene = dl.Scene(
+        mesh=dl.builtin("sphere", stacks=4, slices=4), light=dl.Light(kind=light), material=dl.Material(model="phong")
+    )
     got = dl.params_of(scene)
     assert set(got) == {p.name for p in PARAMETERS if light in p.lights}
     for p in PARAMETERS:
@@ -55,7 +66,9 @@ def test_params_of_reads_each_parameter_from_its_scene_field(light):
         assert got[p.name].shape == p.shape and got[p.name].dtype == np.float32, p
         section = getattr(scene, p.section)
         moved = dataclasses.replace(scene, **{p.section: dataclasses.replace(section, **{p.field: OTHER[p.name]})})
-        np.testing.assert_array_equal(dl.params_of(moved)[p.name], np.asarray(OTHER[p.name], np.float32), err_msg=p.name)
+        np.testing.assert_array_equal(
+            dl.params_of(moved)[p.name], np.asarray(OTHER[p.name], np.float32), err_msg=p.name
+        )
         assert parameters.with_defaults(moved, [p.name]).light == dl.Light(kind=light)
         assert parameters.with_defaults(moved, [p.name]).material == dl.Material(model="phong")
 
@@ -65,8 +78,13 @@ def test_each_parameter_is_read_by_the_models_and_lights_that_claim_it_and_no_ot
     row names (the render's shading, every model in one compiled program)."""
     results = {}
     for light in LIGHT_KINDS:
-        scene = dl.Scene(mesh=dl.builtin("sphere"), size=(32, 32), camera=dl.Camera(eye=(0.0, 0.0, 3.0)),
-                         light=dl.Light(kind=light), material=dl.Material(model="phong", interp="phong"))
+        scene = dl.Scene(
+            mesh=dl.builtin("sphere"),
+            size=(32, 32),
+            camera=dl.Camera(eye=(0.0, 0.0, 3.0)),
+            light=dl.Light(kind=light),
+            material=dl.Material(model="phong", interp="phong"),
+        )
         fixed = pipeline.fixed_of(scene)
         base = {p.name: p.value(scene) for p in PARAMETERS}  # the other light's too: it must go unread
         rows = [base] + [{**base, p.name: np.asarray(OTHER[p.name], np.float32)} for p in PARAMETERS]

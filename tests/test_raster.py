@@ -237,17 +237,20 @@ def test_vertical_and_horizontal_edges_explicit():
 
 @SETTINGS
 @given(
-    st.lists(
-        st.tuples(st.integers(0, 16 * ONE), st.integers(0, 16 * ONE)), min_size=3, max_size=3
-    ),
+    st.lists(st.tuples(st.integers(0, 16 * ONE), st.integers(0, 16 * ONE)), min_size=3, max_size=3),
     st.booleans(),
 )
 def test_random_triangles_match_model(pts, centres):
     """Random triangles, vertices on the 1/256 grid (or on sample centres), vs the model."""
     W = H = 16
     if centres:
-        pts = [((x // ONE) * ONE + HALF if x < 16 * ONE else 15 * ONE + HALF,
-                (y // ONE) * ONE + HALF if y < 16 * ONE else 15 * ONE + HALF) for x, y in pts]
+        pts = [
+            (
+                (x // ONE) * ONE + HALF if x < 16 * ONE else 15 * ONE + HALF,
+                (y // ONE) * ONE + HALF if y < 16 * ONE else 15 * ONE + HALF,
+            )
+            for x, y in pts
+        ]
     got = pixel_set(raster_one(pts, W, H).mask)
     exp = pixel_set(model_mask(pts, W, H))
     assert got == exp, (pts, sorted(got - exp), sorted(exp - got))
@@ -267,8 +270,10 @@ def test_large_triangles_match_model(px, jitter, centres):
     them: each row's span bound is then an exact integer quotient, the case `_bands` must put
     right) or anywhere on the 1/256 grid; rows longer than a job of `SINGLE` samples."""
     W = H = 256
-    pts = [(ONE * i + HALF + (0 if centres else dx), ONE * j + HALF + (0 if centres else dy))
-           for (i, j), (dx, dy) in zip(px, jitter)]
+    pts = [
+        (ONE * i + HALF + (0 if centres else dx), ONE * j + HALF + (0 if centres else dy))
+        for (i, j), (dx, dy) in zip(px, jitter)
+    ]
     got = pixel_set(raster_one(pts, W, H).mask)
     exp = pixel_set(model_mask(pts, W, H))
     assert got == exp, (pts, sorted(got - exp)[:10], sorted(exp - got)[:10])
@@ -354,8 +359,11 @@ def fans(draw):
 
 def on_segment(p, a, b):
     """p on the closed segment a-b (exact)."""
-    return cross(a, b, p) == 0 and min(a[0], b[0]) <= p[0] <= max(a[0], b[0]) \
+    return (
+        cross(a, b, p) == 0
+        and min(a[0], b[0]) <= p[0] <= max(a[0], b[0])
         and min(a[1], b[1]) <= p[1] <= max(a[1], b[1])
+    )
 
 
 @SETTINGS
@@ -478,7 +486,7 @@ def test_left_half_quad(W, H, w, diag):
     fr = as_np(rasterize(clip, faces, W, H))
     expected = np.zeros((H, W), bool)
     expected[:, : W // 2] = True
-    assert np.array_equal(fr.mask, expected), (np.argwhere(fr.mask != expected)[:10])
+    assert np.array_equal(fr.mask, expected), np.argwhere(fr.mask != expected)[:10]
     # and the right half, x in [0, 1]
     clip2 = clip.copy()
     clip2[:, 0] += w
@@ -513,8 +521,7 @@ def test_perspective_correct_interpolation():
     e1 = np.array([3.2, 0.0, -1.5])
     e2 = np.array([0.4, 3.0, -9.0])
     quad = np.array([o, o + e1, o + e1 + e2, o + e2])
-    clip = np.asarray(clip_positions(quad.astype(np.float32), np.eye(4, dtype=np.float32),
-                                     proj.astype(np.float32)))
+    clip = np.asarray(clip_positions(quad.astype(np.float32), np.eye(4, dtype=np.float32), proj.astype(np.float32)))
     assert np.ptp(clip[:, 3]) > 5  # strongly different w
     faces = np.array([[0, 1, 2], [0, 2, 3]], np.int32)
     fr = as_np(rasterize(clip, faces, W, H))
@@ -633,14 +640,14 @@ def test_near_plane_clipping(case, flip):
     tri_eye = TRI_EYE_CASES[case]
     if flip:
         tri_eye = tri_eye[::-1].copy()
-    clip = np.asarray(clip_positions(tri_eye.astype(np.float32), np.eye(4, dtype=np.float32),
-                                     proj.astype(np.float32)))
+    clip = np.asarray(clip_positions(tri_eye.astype(np.float32), np.eye(4, dtype=np.float32), proj.astype(np.float32)))
     fr = as_np(rasterize(clip, np.array([[0, 1, 2]], np.int32), W, H))
     m = fr.mask
     hit, bary_true, p_true = visible_hits(tri_eye, proj, near, far, W, H)
     poly = clip_poly_near(list(tri_eye), near)
-    poly_win = np.array([[(proj[0, 0] * q[0] / -q[2] + 1) * W / 2, (proj[1, 1] * q[1] / -q[2] + 1) * H / 2]
-                         for q in poly])
+    poly_win = np.array(
+        [[(proj[0, 0] * q[0] / -q[2] + 1) * W / 2, (proj[1, 1] * q[1] / -q[2] + 1) * H / 2] for q in poly]
+    )
     amb = near_boundary(poly_win, W, H, 1e-3)
     assert amb.sum() <= 4
     bad = (m != hit) & ~amb
@@ -681,8 +688,7 @@ def test_far_plane_clipping_partial():
     near, far = 0.5, 10.0
     proj = perspective(math.radians(60), 1.0, near, far)
     tri_eye = np.array([[-2.0, -2.0, -5.0], [2.0, -2.0, -5.0], [0.0, 6.0, -20.0]])
-    clip = np.asarray(clip_positions(tri_eye.astype(np.float32), np.eye(4, dtype=np.float32),
-                                     proj.astype(np.float32)))
+    clip = np.asarray(clip_positions(tri_eye.astype(np.float32), np.eye(4, dtype=np.float32), proj.astype(np.float32)))
     fr = as_np(rasterize(clip, np.array([[0, 1, 2]], np.int32), W, H))
     hit, _, _ = visible_hits(tri_eye, proj, near, far, W, H)
     # the visible polygon: clip against z >= -far (mirror of the near clip)
@@ -696,8 +702,9 @@ def test_far_plane_clipping_partial():
         if ina != inb:
             t = (-far - a[2]) / (b[2] - a[2])
             poly.append(a + t * (b - a))
-    poly_win = np.array([[(proj[0, 0] * q[0] / -q[2] + 1) * W / 2, (proj[1, 1] * q[1] / -q[2] + 1) * H / 2]
-                         for q in poly])
+    poly_win = np.array(
+        [[(proj[0, 0] * q[0] / -q[2] + 1) * W / 2, (proj[1, 1] * q[1] / -q[2] + 1) * H / 2] for q in poly]
+    )
     amb = near_boundary(poly_win, W, H, 1e-3)
     assert not ((fr.mask != hit) & ~amb).any()
     assert hit.sum() > 20 and not hit.all()
@@ -777,16 +784,28 @@ def test_depth_intersecting_triangles():
 
 @SETTINGS
 @given(
-    st.lists(st.tuples(st.floats(-1.25, 1.25, width=32), st.floats(-1.25, 1.25, width=32),
-                       st.floats(-0.875, 0.875, width=32), st.floats(0.5, 3.0, width=32)),
-             min_size=3, max_size=3),
+    st.lists(
+        st.tuples(
+            st.floats(-1.25, 1.25, width=32),
+            st.floats(-1.25, 1.25, width=32),
+            st.floats(-0.875, 0.875, width=32),
+            st.floats(0.5, 3.0, width=32),
+        ),
+        min_size=3,
+        max_size=3,
+    ),
 )
 # two triangles clipped at the viewport, found by hypothesis: the fans differ in order
 @example(verts=[(-1.0625, -0.671875, 0.0, 1.0), (0.0, 0.0, 0.0, 1.0), (0.75, 0.5, 0.0, 1.0)])
 @example(verts=[(0.0, -1.015625, -0.75, 1.0), (0.0, 0.0, 0.0, 1.0), (0.875, 0.0, 0.0, 0.5)])
 # clipped at the top, its depth rising 3.7 per pixel: depths 1.1e-5 apart
-@example(verts=[(0.2820645272731781, 1.0964018106460571, 0.53125, 1.257154941558838),
-                (0.30474531650543213, 0.9453125, -0.5625, 1.0), (0.53125, 0.0, 0.6875, 1.0)])
+@example(
+    verts=[
+        (0.2820645272731781, 1.0964018106460571, 0.53125, 1.257154941558838),
+        (0.30474531650543213, 0.9453125, -0.5625, 1.0),
+        (0.53125, 0.0, 0.6875, 1.0),
+    ]
+)
 def test_winding_does_not_matter(verts):
     """Clockwise and counter-clockwise orders of the same triangle draw the same fragments."""
     W = H = 32
@@ -832,13 +851,19 @@ def test_clockwise_and_counterclockwise_both_draw():
 def test_degenerate_triangles_skipped():
     W = H = 16
     good = [(2 * ONE, 2 * ONE), (12 * ONE, 3 * ONE), (5 * ONE, 13 * ONE)]
-    pts = good + [(3 * ONE + HALF, 3 * ONE + HALF), (9 * ONE + HALF, 9 * ONE + HALF),
-                  (6 * ONE + HALF, 6 * ONE + HALF), (8 * ONE + HALF, 2 * ONE + HALF)]
+    pts = good + [
+        (3 * ONE + HALF, 3 * ONE + HALF),
+        (9 * ONE + HALF, 9 * ONE + HALF),
+        (6 * ONE + HALF, 6 * ONE + HALF),
+        (8 * ONE + HALF, 2 * ONE + HALF),
+    ]
     clip = clip_from_fixed(pts, W, H)
-    degenerate = [[3, 4, 5],  # collinear, through sample centres
-                  [3, 3, 4],  # repeated vertex
-                  [6, 6, 6],  # a point on a sample centre
-                  [0, 1, 0]]  # an edge of the good triangle
+    degenerate = [
+        [3, 4, 5],  # collinear, through sample centres
+        [3, 3, 4],  # repeated vertex
+        [6, 6, 6],  # a point on a sample centre
+        [0, 1, 0],
+    ]  # an edge of the good triangle
     faces = np.array(degenerate + [[0, 1, 2]] + degenerate, np.int32)
     fr = as_np(rasterize(clip, faces, W, H))
     exp = model_mask(good, W, H)
@@ -894,8 +919,9 @@ def test_nothing_to_clip_gives_the_clippers_empty_outputs():
     from difflight import clipping
 
     with jax.enable_x64(True):
-        want = jax.eval_shape(clipping.clip_triangles, jax.ShapeDtypeStruct((0, 3, 4), np.float32),
-                              jax.ShapeDtypeStruct((0,), np.int32))
+        want = jax.eval_shape(
+            clipping.clip_triangles, jax.ShapeDtypeStruct((0, 3, 4), np.float32), jax.ShapeDtypeStruct((0,), np.int32)
+        )
         got = clipping._no_clip(np.float32)
     assert jax.tree.structure(got) == jax.tree.structure(want)
     for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
@@ -910,7 +936,9 @@ def test_rasterization_made_once_gives_the_same_fragments(mesh, size):
     import difflight as dl
     from difflight import clipping, pipeline, raster
 
-    scene = dl.Scene(mesh=dl.builtin(mesh), size=size, rotate_deg=(25.0, 40.0, 0.0), camera=dl.Camera(eye=(0.0, 0.0, 2.6)))
+    scene = dl.Scene(
+        mesh=dl.builtin(mesh), size=size, rotate_deg=(25.0, 40.0, 0.0), camera=dl.Camera(eye=(0.0, 0.0, 2.6))
+    )
     m, d = scene.mesh.device, scene.device
     clip = clipping.clip_positions(m["vertices"], d["mv"], d["projection"])
     a, b = (raster.rasterize(clip, m["faces"], *size, once=once) for once in (False, True))
@@ -967,7 +995,9 @@ def test_depth_test_is_given_each_covered_sample_once(monkeypatch, ntri):
     alone = sum(int(np.asarray(raster_one(t, W, H).mask).sum()) for t in tris)
     counts = []
     jobs = schedule._jobs
-    monkeypatch.setattr(schedule, "_jobs", lambda count, once=False: counts.append(np.array(count)) or jobs(count, once))
+    monkeypatch.setattr(
+        schedule, "_jobs", lambda count, once=False: counts.append(np.array(count)) or jobs(count, once)
+    )
     rasterize(clip, faces, W, H)
     (count,) = counts
     assert count.sum() == alone > 0

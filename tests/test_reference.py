@@ -21,15 +21,29 @@ CASES = [
 
 
 def scene_of(mesh, model, interp, light, size=(64, 48)):
-    return Scene(mesh=builtin(mesh), size=size, rotate_deg=(25.0, -35.0, 0.0), camera=Camera(eye=(0.0, 0.0, 3.5)),
-                 light=Light(kind=light), material=Material(model=model, interp=interp, color=(0.8, 0.45, 0.25)))
+    return Scene(
+        mesh=builtin(mesh),
+        size=size,
+        rotate_deg=(25.0, -35.0, 0.0),
+        camera=Camera(eye=(0.0, 0.0, 3.5)),
+        light=Light(kind=light),
+        material=Material(model=model, interp=interp, color=(0.8, 0.45, 0.25)),
+    )
 
 
 def changed(scene):
     """The scene with every material and light parameter moved (the same mesh, view and programs)."""
-    s = scene.with_overrides(color=(0.3, 0.6, 0.4), ambient=(0.05, 0.1, 0.02), shininess=45.0, k=0.4,
-                             toon_thresholds=(0.9, 0.6, 0.3), toon_levels=(0.9, 0.6, 0.3, 0.1))
-    return dataclasses.replace(s, light=dataclasses.replace(s.light, direction=(-1.0, -2.0, -0.5), position=(-1.5, 2.5, 3.0)))
+    s = scene.with_overrides(
+        color=(0.3, 0.6, 0.4),
+        ambient=(0.05, 0.1, 0.02),
+        shininess=45.0,
+        k=0.4,
+        toon_thresholds=(0.9, 0.6, 0.3),
+        toon_levels=(0.9, 0.6, 0.3, 0.1),
+    )
+    return dataclasses.replace(
+        s, light=dataclasses.replace(s.light, direction=(-1.0, -2.0, -0.5), position=(-1.5, 2.5, 3.0))
+    )
 
 
 @pytest.mark.parametrize("case", CASES, ids="/".join)

@@ -41,7 +41,7 @@ def g_pow(x, y):
     # GLSL pow(x, y) = exp2(y log2(x)); x = 0 with y > 0 gives 0.
     x = np.asarray(x, np.float64)
     pos = np.where(x > 0, x, 1.0)
-    return np.where(x > 0, pos ** y, 0.0)
+    return np.where(x > 0, pos**y, 0.0)
 
 
 def g_max(a, b):
@@ -148,7 +148,8 @@ def compare(model, N32, L32, V32, p):
     i = int(np.argmax(err.max(axis=1)))
     assert err.max() <= ATOL, (
         f"{model}: max abs error {err.max():.3g} at N={N32[keep][i]}, L={L32[keep][i]}, V={V32[keep][i]}, "
-        f"params={ {k: v.tolist() for k, v in pn.items()} }: expected {want[keep][i]}, got {got[keep][i]}")
+        f"params={ {k: v.tolist() for k, v in pn.items()} }: expected {want[keep][i]}, got {got[keep][i]}"
+    )
 
 
 @pytest.mark.parametrize("model", MODEL_NAMES)
@@ -281,7 +282,7 @@ def test_the_table_names_each_models_material_parameters():
     assert set(LECTURE) == {p.name for p in PARAMETERS if p.section == "material"}
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def grad_fn(model):
     f = IMPL[model]
     return jax.jit(jax.grad(lambda N, L, V, p: jnp.sum(f(N, L, V, p)), argnums=(0, 1, 2, 3)))

@@ -57,8 +57,15 @@ def test_render_shape_dtype_range(size):
     assert 0 < cov.sum() < cov.size
 
 
-@pytest.mark.parametrize("model,interp,light", [("phong", "phong", "directional"), ("blinn", "gouraud", "point"),
-                                                ("toon", "flat", "directional"), ("minnaert", "phong", "point")])
+@pytest.mark.parametrize(
+    "model,interp,light",
+    [
+        ("phong", "phong", "directional"),
+        ("blinn", "gouraud", "point"),
+        ("toon", "flat", "directional"),
+        ("minnaert", "phong", "point"),
+    ],
+)
 def test_render_unorm8_is_the_bytes_of_render(model, interp, light):
     s = scene_for(model, interp, light)
     got = dl.render_unorm8(s)
@@ -90,16 +97,16 @@ def test_top_row_first():
     bg = (0.25, 0.5, 0.75)
     s = dataclasses.replace(base_scene(), translate=(0.0, 0.8, 0.0), background=bg)
     cov = dl.coverage(s)
-    top, bottom = cov[: H // 2].sum(), cov[H // 2:].sum()
+    top, bottom = cov[: H // 2].sum(), cov[H // 2 :].sum()
     assert top > bottom, (top, bottom)
     img = dl.render(s)
     shaded = ~np.all(img == np.asarray(bg, np.float32), axis=-1)
     np.testing.assert_array_equal(shaded, cov)
-    assert shaded[: H // 2].sum() > shaded[H // 2:].sum()
+    assert shaded[: H // 2].sum() > shaded[H // 2 :].sum()
     # and down: the other way round
     s_down = dataclasses.replace(base_scene(), translate=(0.0, -0.8, 0.0))
     cov_down = dl.coverage(s_down)
-    assert cov_down[H // 2:].sum() > cov_down[: H // 2].sum()
+    assert cov_down[H // 2 :].sum() > cov_down[: H // 2].sum()
 
 
 # --- params_of ---------------------------------------------------------------------------------
@@ -108,8 +115,15 @@ def test_top_row_first():
 def test_params_of_directional(scene):
     p = dl.params_of(scene)
     assert set(p) == MATERIAL_KEYS | {"light_direction"}
-    shapes = {"color": (3,), "ambient": (3,), "shininess": (), "k": (), "toon_levels": (4,),
-              "toon_thresholds": (3,), "light_direction": (3,)}
+    shapes = {
+        "color": (3,),
+        "ambient": (3,),
+        "shininess": (),
+        "k": (),
+        "toon_levels": (4,),
+        "toon_thresholds": (3,),
+        "light_direction": (3,),
+    }
     for k, v in p.items():
         assert v.dtype == jnp.float32, k
         assert v.shape == shapes[k], k
@@ -147,7 +161,11 @@ def test_vmap_of_renderer_gives_individual_images(scene):
     ps = [
         p0,
         {**p0, "shininess": jnp.float32(5.0), "color": jnp.asarray([0.9, 0.2, 0.1], jnp.float32)},
-        {**p0, "light_direction": jnp.asarray([-1.0, -2.0, -1.0], jnp.float32), "ambient": jnp.full(3, 0.05, jnp.float32)},
+        {
+            **p0,
+            "light_direction": jnp.asarray([-1.0, -2.0, -1.0], jnp.float32),
+            "ambient": jnp.full(3, 0.05, jnp.float32),
+        },
     ]
     batch = jax.tree.map(lambda *xs: jnp.stack(xs), *ps)
     out = np.asarray(jax.vmap(f)(batch))
@@ -292,7 +310,9 @@ def test_nothing_visible_is_a_warning_not_a_crash(tmp_path, capsys):
     np.testing.assert_allclose(img, np.broadcast_to(np.float32([0.2, 0.3, 0.4]), img.shape))
     np.testing.assert_array_equal(img8, dl.to_unorm8(img))
     f = tmp_path / "s.toml"
-    f.write_text('size = [24, 16]\n[mesh]\nbuiltin = "torus"\n[camera]\neye = [0.0, 0.0, 3.0]\ntarget = [0.0, 0.0, 10.0]\n')
+    f.write_text(
+        'size = [24, 16]\n[mesh]\nbuiltin = "torus"\n[camera]\neye = [0.0, 0.0, 3.0]\ntarget = [0.0, 0.0, 10.0]\n'
+    )
     out = tmp_path / "o.png"
     assert main(["render", str(f), "-o", str(out)]) == 0
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]

@@ -24,8 +24,13 @@ def test_cli_keeps_the_persistent_compilation_cache(tmp_path):
     env = {**os.environ, "HOME": str(tmp_path), "JAX_PLATFORMS": "cpu"}
     out = []
     for k in range(2):
-        r = subprocess.run([sys.executable, "-c", PROBE, str(tmp_path / f"o{k}.png")], env=env, capture_output=True,
-                           text=True, timeout=600)
+        r = subprocess.run(
+            [sys.executable, "-c", PROBE, str(tmp_path / f"o{k}.png")],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
         assert r.returncode == 0, r.stderr
         out.append(r.stdout.split())
     cache = tmp_path / ".cache" / "difflight" / "jax"
@@ -64,8 +69,13 @@ def test_cli_cache_is_pruned_to_its_size_limit(tmp_path, monkeypatch):
     # the command line prunes when it starts (here the interval is over), in a process of its
     # own: in this one it would move the session's compilation cache
     env = {**os.environ, "HOME": str(tmp_path), "JAX_PLATFORMS": "cpu"}
-    r = subprocess.run([sys.executable, "-c", PRUNE_PROBE, str(tmp_path / "o.png")], env=env, capture_output=True,
-                       text=True, timeout=600)
+    r = subprocess.run(
+        [sys.executable, "-c", PRUNE_PROBE, str(tmp_path / "o.png")],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 0 and "RC 0" in r.stdout, r.stderr
     assert sorted(f.name for f in cache.glob("jit_[fn]*-cache")) == ["jit_new-cache"]  # 50 kB, the newest
 
@@ -87,7 +97,9 @@ def test_too_large_for_memory_is_refused_up_front(monkeypatch, tmp_path, capsys)
 
 def test_estimate_grows_with_triangles_and_pixels():
     assert memory.estimate_bytes(2_000_000, 64, 64) > memory.estimate_bytes(1_000_000, 64, 64)
-    assert memory.estimate_bytes(1000, 2048, 2048) > 4 * memory.estimate_bytes(1000, 512, 512) - 4 * memory.BYTES_OVERHEAD
+    assert (
+        memory.estimate_bytes(1000, 2048, 2048) > 4 * memory.estimate_bytes(1000, 512, 512) - 4 * memory.BYTES_OVERHEAD
+    )
 
 
 MEMORY_PROBE = r"""
@@ -112,8 +124,13 @@ print("USED", status("VmHWM:") - before, "ESTIMATE", memory.estimate_bytes(len(s
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads the peak resident size from /proc")
 def test_memory_estimate_covers_what_a_render_uses():
     """`check_memory` refuses what would not fit; its estimate must not fall below a render's real peak."""
-    r = subprocess.run([sys.executable, "-c", MEMORY_PROBE, "250000", "1024"], capture_output=True, text=True,
-                       timeout=600, env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    r = subprocess.run(
+        [sys.executable, "-c", MEMORY_PROBE, "250000", "1024"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env={**os.environ, "JAX_PLATFORMS": "cpu"},
+    )
     assert r.returncode == 0, r.stderr
     words = r.stdout.split()
     used, estimate = int(words[words.index("USED") + 1]), int(words[words.index("ESTIMATE") + 1])

@@ -32,15 +32,11 @@ def write(tmp_path, text: str, name: str = "scene.toml"):
     return path
 
 
-def scene_text(top: str = "", mesh: str = 'builtin = "sphere"', camera: str = "", light: str = "", material: str = "") -> str:
+def scene_text(
+    top: str = "", mesh: str = 'builtin = "sphere"', camera: str = "", light: str = "", material: str = ""
+) -> str:
     """A small valid scene, with extra lines per section."""
-    return (
-        f"size = [48, 32]\n{top}\n"
-        f"[mesh]\n{mesh}\n"
-        f"[camera]\n{camera}\n"
-        f"[light]\n{light}\n"
-        f"[material]\n{material}\n"
-    )
+    return f"size = [48, 32]\n{top}\n[mesh]\n{mesh}\n[camera]\n{camera}\n[light]\n{light}\n[material]\n{material}\n"
 
 
 def load_text(tmp_path, text: str):
@@ -172,7 +168,12 @@ def test_unknown_preset():
 
 BAD = [
     # (id, scene text, key named, what was expected (a regex))
-    ("model", scene_text(material='model = "glossy"'), "material.model", r"one of lambert \| phong \| blinn \| toon \| minnaert"),
+    (
+        "model",
+        scene_text(material='model = "glossy"'),
+        "material.model",
+        r"one of lambert \| phong \| blinn \| toon \| minnaert",
+    ),
     ("model-type", scene_text(material="model = 3"), "material.model", r"one of lambert"),
     ("interp", scene_text(material='interp = "smooth"'), "material.interp", r"one of gouraud \| phong \| flat"),
     ("light-kind", scene_text(light='kind = "spot"'), "light.kind", r"one of directional \| point"),
@@ -190,7 +191,12 @@ BAD = [
     ("size-float", scene_text().replace("size = [48, 32]", "size = [48.5, 32]"), "size", r"integers"),
     ("size-text", scene_text().replace("size = [48, 32]", 'size = "48x32"'), "size", r"\[width, height\]"),
     ("size-bool", scene_text().replace("size = [48, 32]", "size = [true, 32]"), "size", r"integers"),
-    ("mesh-both", scene_text(mesh='builtin = "sphere"\npath = "x.obj"'), "mesh", r"exactly one of mesh.path or mesh.builtin"),
+    (
+        "mesh-both",
+        scene_text(mesh='builtin = "sphere"\npath = "x.obj"'),
+        "mesh",
+        r"exactly one of mesh.path or mesh.builtin",
+    ),
     ("mesh-neither", scene_text(mesh="scale = 1.0"), "mesh", r"exactly one of mesh.path or mesh.builtin"),
     ("mesh-no-section", "size = [48, 32]\n", "mesh", r"exactly one of mesh.path or mesh.builtin"),
     ("mesh-builtin", scene_text(mesh='builtin = "kettle"'), "mesh.builtin", r"one of teapot \| torus \| sphere"),
@@ -200,7 +206,12 @@ BAD = [
     ("near-negative", scene_text(camera="near = -1.0"), "camera.near", r"> 0"),
     ("far-equal", scene_text(camera="near = 1.0\nfar = 1.0"), "camera.far", r"greater than camera.near"),
     ("far-less", scene_text(camera="near = 1.0\nfar = 0.5"), "camera.far", r"greater than camera.near"),
-    ("eye-is-target", scene_text(camera="eye = [1.0, 2.0, 3.0]\ntarget = [1.0, 2.0, 3.0]"), "camera.target", r"other than camera.eye"),
+    (
+        "eye-is-target",
+        scene_text(camera="eye = [1.0, 2.0, 3.0]\ntarget = [1.0, 2.0, 3.0]"),
+        "camera.target",
+        r"other than camera.eye",
+    ),
     ("up-parallel", scene_text(camera="up = [0.0, 0.0, 1.0]"), "camera.up", r"not parallel"),
     ("fovy", scene_text(camera="fovy_deg = 180.0"), "camera.fovy_deg", r"\(0, 180\)|\[0, 180\]"),
     ("color-over", scene_text(material="color = [1.5, 0.0, 0.0]"), "material.color", r"3 finite numbers in \[0, 1\]"),
@@ -278,7 +289,9 @@ def test_overrides_are_validated(tmp_path):
 
 
 def test_unknown_keys_warn_and_load(tmp_path):
-    text = scene_text(top="colour = 1", camera="zoom = 2.0", light="strength = 3.0", material='glossiness = 3\nmodel = "lambert"')
+    text = scene_text(
+        top="colour = 1", camera="zoom = 2.0", light="strength = 3.0", material='glossiness = 3\nmodel = "lambert"'
+    )
     with pytest.warns(UserWarning) as record:
         s = load_text(tmp_path, text)
     msgs = " ".join(str(w.message) for w in record)

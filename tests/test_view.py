@@ -158,7 +158,8 @@ def test_hook_called_at_once_after_load_waits_for_ready(browser):
         threading.Timer(0.5, gate.set).start()
         hook = "window.difflight"
         b64, doc, state, pixels_b64 = page.evaluate(
-            f"Promise.all([{hook}.render({{}}), {hook}.scene(), {hook}.state(), {hook}.pixels()])")
+            f"Promise.all([{hook}.render({{}}), {hook}.scene(), {hook}.state(), {hook}.pixels()])"
+        )
         assert doc["mesh"] == "teapot" and doc["size"] == list(scene.size) and state["model"] == scene.material.model
         img = br.decode(b64, scene.size)
         assert (img == br.decode(page.evaluate("window.difflight.render({})"), scene.size)).all()
@@ -196,33 +197,47 @@ def test_matrices_are_pythons_and_the_turning_mesh_returns_to_them(fresh):
 
 # --- parity with difflight (bit-exact with llvmpipe) on a subset of the matrix -----------------
 
+
 # The subset: every model x interpolation x light on the quick matrix's sphere (256x256, the
 # near-cut camera), and per-pixel Phong on its teapot (64x64) and torus (320x200).
 def _subset():
     cases = parity.matrix(quick=True)
     pick = [c for c in cases if c.scene.mesh.name == "sphere"]
-    pick += [c for c in cases if c.scene.mesh.name != "sphere" and c.model == "phong" and c.scene.material.interp == "phong"]
+    pick += [
+        c for c in cases if c.scene.mesh.name != "sphere" and c.model == "phong" and c.scene.material.interp == "phong"
+    ]
     return pick
 
 
-SUBPIXEL = ("SwiftShader rasterizes with 4 sub-pixel bits (WebGL SUBPIXEL_BITS), llvmpipe with 8: ")
+SUBPIXEL = "SwiftShader rasterizes with 4 sub-pixel bits (WebGL SUBPIXEL_BITS), llvmpipe with 8: "
 # Measured 2026-12-14 with Chromium 156 / SwiftShader (Subzero) against difflight (= llvmpipe).
 DRIVER_DIFFERENCES = {
-    **{f"sphere/near-cut/256x256/{light}/{model}/flat": SUBPIXEL + "on ~0.1% of the pixels, next to edges between two "
-       "flat-shaded triangles, the other triangle wins (max_lsb 16-98); the interiors are exact"
-       for light in parity.LIGHTS for model in ("lambert", "phong", "blinn", "minnaert")},
-    **{f"sphere/near-cut/256x256/{light}/{model}/gouraud": "Gouraud colour with a specular term: 1 LSB off on 16-35% "
-       "of the pixels (max_lsb 1 and no mask mismatch hold; exact_frac 0.65-0.84 < 0.97); it grows with the exponent "
-       "(Phong/Gouraud exact_frac 0.94 at s = 1, 0.84 at 30, 0.79 at 100; per pixel 0.97-0.985); cause not isolated "
-       "(SwiftShader's vertex-stage pow, or its interpolation of steep colour gradients)"
-       for light in parity.LIGHTS for model in ("phong", "blinn")},
-    **{f"teapot/front/64x64/{light}/phong/phong": SUBPIXEL + "at 64x64 two silhouette pixels change coverage "
-       "(> 0.01%), where the spout and handle overlap the body other triangles win (max_lsb 7-12), and the fast colour "
-       "gradients per pixel likely turn the shifted sample positions into 1-LSB differences on ~25% of the pixels"
-       for light in parity.LIGHTS},
-    **{f"torus/oblique/320x200/{light}/phong/phong": SUBPIXEL + "along the torus' inner silhouette, where it overlaps "
-       "itself, other triangles win (max_lsb 9-192), and ~11-15% of the pixels are 1 LSB off (exact_frac 0.85-0.90)"
-       for light in parity.LIGHTS},
+    **{
+        f"sphere/near-cut/256x256/{light}/{model}/flat": SUBPIXEL + "on ~0.1% of the pixels, next to edges between two "
+        "flat-shaded triangles, the other triangle wins (max_lsb 16-98); the interiors are exact"
+        for light in parity.LIGHTS
+        for model in ("lambert", "phong", "blinn", "minnaert")
+    },
+    **{
+        f"sphere/near-cut/256x256/{light}/{model}/gouraud": "Gouraud colour with a specular term: 1 LSB off on 16-35% "
+        "of the pixels (max_lsb 1 and no mask mismatch hold; exact_frac 0.65-0.84 < 0.97); it grows with the exponent "
+        "(Phong/Gouraud exact_frac 0.94 at s = 1, 0.84 at 30, 0.79 at 100; per pixel 0.97-0.985); cause not isolated "
+        "(SwiftShader's vertex-stage pow, or its interpolation of steep colour gradients)"
+        for light in parity.LIGHTS
+        for model in ("phong", "blinn")
+    },
+    **{
+        f"teapot/front/64x64/{light}/phong/phong": SUBPIXEL + "at 64x64 two silhouette pixels change coverage "
+        "(> 0.01%), where the spout and handle overlap the body other triangles win (max_lsb 7-12), "
+        "and the fast colour "
+        "gradients per pixel likely turn the shifted sample positions into 1-LSB differences on ~25% of the pixels"
+        for light in parity.LIGHTS
+    },
+    **{
+        f"torus/oblique/320x200/{light}/phong/phong": SUBPIXEL + "along the torus' inner silhouette, where it overlaps "
+        "itself, other triangles win (max_lsb 9-192), and ~11-15% of the pixels are 1 LSB off (exact_frac 0.85-0.90)"
+        for light in parity.LIGHTS
+    },
 }
 SUBSET = _subset()
 
@@ -233,16 +248,28 @@ def test_the_subset_spans_models_interps_and_lights():
     assert set(DRIVER_DIFFERENCES) <= {c.name for c in SUBSET}
 
 
-@pytest.mark.parametrize("case", [
-    pytest.param(c, id=c.name, marks=[pytest.mark.xfail(strict=True, reason=DRIVER_DIFFERENCES[c.name])] if c.name in DRIVER_DIFFERENCES else [])
-    for c in SUBSET])
+@pytest.mark.parametrize(
+    "case",
+    [
+        pytest.param(
+            c,
+            id=c.name,
+            marks=[pytest.mark.xfail(strict=True, reason=DRIVER_DIFFERENCES[c.name])]
+            if c.name in DRIVER_DIFFERENCES
+            else [],
+        )
+        for c in SUBSET
+    ],
+)
 def test_page_meets_the_gl_thresholds_against_difflight(page, case):
     web = page.render_rgba(case.scene)
     ours = to_unorm8(dl.render_rgba(case.scene))
     m = parity.compare(web, ours)
     fails = parity.failures(m, case.model)
-    print(f"\n{case.name:55s} mask {m.mask_mismatch:3d} max_lsb {m.max_lsb:3d} exact {m.exact_frac:.4f} "
-          f"over1 {m.over1_frac:.4f}  [{page.renderer}]")
+    print(
+        f"\n{case.name:55s} mask {m.mask_mismatch:3d} max_lsb {m.max_lsb:3d} exact {m.exact_frac:.4f} "
+        f"over1 {m.over1_frac:.4f}  [{page.renderer}]"
+    )
     assert not fails, (case.name, page.renderer, m, fails)
 
 
@@ -307,14 +334,17 @@ def test_served_target_is_loaded_by_the_page(page):
 
 
 def test_screenshot(page, tmp_path):
-    """The README's screenshot: ex11_02 with a target in the loss panel (DIFFLIGHT_WRITE_DOCS=1 writes docs/view.png)."""
+    """The screenshot in README.md and docs/browser.md: ex11_02 with a target in the loss panel
+    (DIFFLIGHT_WRITE_DOCS=1 writes docs/view.png)."""
     scene = dl.preset("ex11_02")
     page.server.target = png_bytes(to_unorm8(dl.render_rgba(scene.with_overrides(shininess=40.0))))
     page.server.set_scene(scene, "ex11_02")
     page.scene = scene
     page.open()
     page.page.evaluate("window.difflight.set({shininess: 20})")
-    out = os.path.join(DOCS, "view.png") if os.environ.get("DIFFLIGHT_WRITE_DOCS") == "1" else str(tmp_path / "view.png")
+    out = (
+        os.path.join(DOCS, "view.png") if os.environ.get("DIFFLIGHT_WRITE_DOCS") == "1" else str(tmp_path / "view.png")
+    )
     page.page.screenshot(path=out, full_page=True)
     import imageio.v3 as iio
 
@@ -329,10 +359,18 @@ def test_screenshot(page, tmp_path):
 
 
 def test_view_serves_on_localhost_and_exits_0_on_ctrl_c(tmp_path):
-    env = dict(os.environ, PYTHONPATH=os.path.dirname(DOCS) + os.pathsep + os.environ.get("PYTHONPATH", ""),
-               PYTHONFAULTHANDLER="1")  # a hang below is reported with every thread's stack (SIGABRT)
-    p = subprocess.Popen([sys.executable, "-m", "difflight.cli", "view", "--no-browser", "--port", "0", "--preset", "ex11_02"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    env = dict(
+        os.environ,
+        PYTHONPATH=os.path.dirname(DOCS) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+        PYTHONFAULTHANDLER="1",
+    )  # a hang below is reported with every thread's stack (SIGABRT)
+    p = subprocess.Popen(
+        [sys.executable, "-m", "difflight.cli", "view", "--no-browser", "--port", "0", "--preset", "ex11_02"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
     try:
         url = p.stdout.readline().strip()
         assert url.startswith("http://127.0.0.1:") and url.endswith("/"), url
@@ -342,7 +380,9 @@ def test_view_serves_on_localhost_and_exits_0_on_ctrl_c(tmp_path):
             vs, fs = glsl.program_sources(model, interp, light)
             assert shaders[f"{model}/{interp}/{light}"] == {"vs": vs, "fs": fs}
         doc = json.loads(urllib.request.urlopen(url + "scene.json").read())
-        assert doc["page"] == "ex11_02" and doc["size"] == [320, 320] and doc["choices"]["models"] == ["lambert", "phong"]
+        assert (
+            doc["page"] == "ex11_02" and doc["size"] == [320, 320] and doc["choices"]["models"] == ["lambert", "phong"]
+        )
         html = urllib.request.urlopen(url).read().decode()
         assert "view.js" in html and "http" not in html.replace("http-equiv", "")  # nothing fetched from the network
         for name in view.WEB_FILES:
@@ -368,13 +408,18 @@ def _stopped_by(sig, sigint_ignored=False, block=()):
     """Start ``difflight view`` (``block``: modules made unimportable first; ``sigint_ignored``:
     with SIGINT ignored from the start, as a POSIX shell starts a background job), wait for its
     URL, send ``sig``; (returncode, stderr), failing with every thread's stack if it does not stop."""
-    env = dict(os.environ, PYTHONPATH=os.path.dirname(DOCS) + os.pathsep + os.environ.get("PYTHONPATH", ""),
-               PYTHONFAULTHANDLER="1")  # a hang below is reported with every thread's stack (SIGABRT)
-    code = ("import sys; sys.modules.update(dict.fromkeys(sys.argv[1].split(), None)); "
-            "from difflight.cli import main; sys.exit(main(sys.argv[2:]))")
+    env = dict(
+        os.environ,
+        PYTHONPATH=os.path.dirname(DOCS) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+        PYTHONFAULTHANDLER="1",
+    )  # a hang below is reported with every thread's stack (SIGABRT)
+    code = (
+        "import sys; sys.modules.update(dict.fromkeys(sys.argv[1].split(), None)); "
+        "from difflight.cli import main; sys.exit(main(sys.argv[2:]))"
+    )
     argv = [sys.executable, "-c", code, " ".join(block), "view", "--no-browser", "--port", "0", "--preset", "ex11_02"]
     if sigint_ignored:  # the shell's way, inherited through exec (a preexec_fn would fork this multithreaded process)
-        argv = ["sh", "-c", "trap '' INT; exec \"$0\" \"$@\"", *argv]
+        argv = ["sh", "-c", 'trap \'\' INT; exec "$0" "$@"', *argv]
     p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         url = p.stdout.readline().strip()
@@ -394,8 +439,9 @@ def _stopped_by(sig, sigint_ignored=False, block=()):
             p.kill()
 
 
-@pytest.mark.parametrize("sig,sigint_ignored", [(signal.SIGINT, True), (signal.SIGTERM, False)],
-                         ids=["sigint-ignored-at-start", "sigterm"])
+@pytest.mark.parametrize(
+    "sig,sigint_ignored", [(signal.SIGINT, True), (signal.SIGTERM, False)], ids=["sigint-ignored-at-start", "sigterm"]
+)
 def test_view_stops_cleanly_on_sigint_ignored_at_start_and_on_sigterm(sig, sigint_ignored):
     # without the gl and browser extras: the viewer needs neither
     rc, err = _stopped_by(sig, sigint_ignored, block=("moderngl", "playwright", "playwright.sync_api"))
@@ -455,8 +501,26 @@ def test_view_bad_input_exits_2_with_one_line(capsys, tmp_path, busy_port, monke
 def test_parity_browser_command_prints_the_renderer():
     # a process of its own: Playwright's sync API allows one driver per thread, and this session's is in use
     env = dict(os.environ, PYTHONPATH=os.path.dirname(DOCS) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    p = subprocess.run([sys.executable, "-m", "difflight.cli", "parity", "ex11_02", "--browser", "--model", "lambert",
-                        "--interp", "phong", "--size", "96x96"], capture_output=True, text=True, env=env, timeout=120)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "difflight.cli",
+            "parity",
+            "ex11_02",
+            "--browser",
+            "--model",
+            "lambert",
+            "--interp",
+            "phong",
+            "--size",
+            "96x96",
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
     out = p.stdout
     assert "reference driver: Chromium WebGL (difflight view): " in out and "SwiftShader" in out, (out, p.stderr)
     assert "exact_frac" in out and p.returncode in (0, 1) and "Traceback" not in p.stderr, p.stderr

@@ -42,14 +42,15 @@ def test_fence_keeps_every_value_and_passes_gradients_and_vmap():
         assert "while" in text
 
 
-
 def test_stage_jit_keeps_its_options_and_nests():
     # the stages compile without XLA's YNNPACK fusions (their identity products and short
     # reductions run 2-4x slower there); this jaxlib must accept the option, or that speed is lost
     assert xla.compiler_options() == {"xla_cpu_experimental_ynn_fusion_type": ""}
     # and the set-up stages compile with its older loop emitters (half the compile time)
-    assert xla.compiler_options(quick=True) == {"xla_cpu_experimental_ynn_fusion_type": "",
-                                                 "xla_cpu_use_fusion_emitters": False}
+    assert xla.compiler_options(quick=True) == {
+        "xla_cpu_experimental_ynn_fusion_type": "",
+        "xla_cpu_use_fusion_emitters": False,
+    }
     v = jnp.arange(12, dtype=jnp.float32).reshape(4, 3) - 5.0
     want = np.asarray(v) * np.float32(1.5)
     for quick in (False, True):
@@ -59,7 +60,6 @@ def test_stage_jit_keeps_its_options_and_nests():
     np.testing.assert_array_equal(np.asarray(jax.jit(lambda w: f(w, scale=1.5) + 1.0)(v)), want + 1.0)
     g = jax.grad(lambda w: jnp.sum(f(w, scale=1.5)))(v)
     np.testing.assert_array_equal(np.asarray(g), np.full((4, 3), 1.5, np.float32))
-
 
 
 def test_compiled_programs_are_dropped_past_half_the_mapping_limit(monkeypatch):
