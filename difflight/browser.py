@@ -22,7 +22,7 @@ import numpy as np
 from .scene import Scene
 
 CHROMIUM = os.environ.get("DIFFLIGHT_CHROMIUM", "/usr/bin/chromium")
-# --use-gl=swiftshader and --use-angle=gl-egl both turn WebGL off here (DESIGN.md).
+# --use-gl=swiftshader and --use-angle=gl-egl both turn WebGL off here (docs/parity.md, "The reference drivers").
 CHROMIUM_ARGS = (
     "--use-angle=swiftshader",
     "--enable-unsafe-swiftshader",
