@@ -20,7 +20,7 @@ import numpy as np
 
 from .errors import InputError
 from .fitting import target_and_mask, target_to_device
-from .parameters import SCALARS, VECTORS, used_parameters
+from .parameters import BY_NAME, SCALARS, VECTORS, read_by
 from .pipeline import fixed_of, params_of, shade
 from .scene import Scene
 from .xla import jit
@@ -37,14 +37,18 @@ def parse_param(scene: Scene, spec: str) -> tuple[str, int | None]:
     an index. Raises `InputError` otherwise.
     """
     name, _, comp = spec.strip().partition(".")
-    used = used_parameters(scene)
+    used = read_by(scene.material.model, scene.light.kind)
     if name in SCALARS and not comp:
         index = None
     elif name in VECTORS and (comp in _COMPONENT or comp.isdigit()):
         index = _COMPONENT[comp] if comp in _COMPONENT else int(comp)
+        size = BY_NAME[name].shape[0]
+        if index >= size:
+            raise InputError(f"--param: expected a component of {name} from 0 to {size - 1}, got {spec!r}")
     else:
         raise InputError(
-            f"--param: expected shininess, k, or a component such as color.r or light_direction.x, got {spec!r}"
+            f"--param: expected one of {', '.join(SCALARS)}, or a component of {', '.join(VECTORS)} "
+            f"(such as color.r, light_direction.x or toon_levels.3), got {spec!r}"
         )
     if name not in used:
         raise InputError(

@@ -116,6 +116,8 @@ def test_minnaert_k_landscape():
     [
         ["--param", "k"],  # phong does not use k
         ["--param", "nope"],
+        ["--param", "color.3"],  # colour has three components
+        ["--param", "color.a"],
         ["--param", "shininess", "--range", "5"],
         ["--param", "shininess", "--range", "0:10", "--log"],
         ["--param", "color.r,shininess", "--range", "0:1"],  # one range for two parameters
@@ -142,3 +144,20 @@ def test_bad_landscape_input_exit_2(setup, capsys, bad):
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert len(err) == 1 and err[0].startswith("difflight: error:")
     assert not (d / "bad").exists()
+
+
+def test_param_spec_takes_what_the_shading_reads_and_checks_components():
+    """A landscape may sweep any parameter the scene's shading reads, a toon threshold too
+    (a step of the loss, derivative 0: what a fit would see); a component past the vector's
+    size is refused, not swept as a flat line."""
+    toon = dl.preset("ex11_02").with_overrides(size=(32, 32), model="toon", interp="phong")
+    assert ls.parse_param(toon, "toon_thresholds.0") == ("toon_thresholds", 0)
+    target = dl.render_unorm8(toon)
+    values = np.array([0.6, 0.8, 0.95, 0.99], np.float32)  # 0.95: the scene's own threshold
+    loss, grad = ls.landscape(toon, target, ["toon_thresholds.0"], values)
+    assert np.all(loss[[0, 1, 3]] > loss[2])  # the 8-bit target leaves a rounding residual at 0.95
+    np.testing.assert_array_equal(grad, 0.0)
+    with pytest.raises(dl.InputError, match="color from 0 to 2, got 'color.7'"):
+        ls.parse_param(toon, "color.7")
+    with pytest.raises(dl.InputError, match="shininess is not used by the toon model"):
+        ls.parse_param(toon, "shininess")
