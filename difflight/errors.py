@@ -29,6 +29,13 @@ def outside_stacklevel() -> int:
     return level
 
 
+def first_line(exc: BaseException) -> str:
+    """The first line of an exception's message (its type's name where it has none): what a
+    one-line error keeps of a library's message, which may run over several lines."""
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
 def require(ok: bool, where: str, expected: str, got: object = None) -> None:
     """Raise `InputError("<where>: expected <expected>, got <got>")` unless `ok`."""
     if not ok:

@@ -13,7 +13,7 @@ import tempfile
 import jax.numpy as jnp
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, first_line
 from .xla import jit
 
 
@@ -63,11 +63,6 @@ def to_unorm8(image) -> np.ndarray:
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
-def _first_line(exc: Exception) -> str:
-    text = str(exc).strip()
-    return text.splitlines()[0] if text else type(exc).__name__
-
-
 def write_png(path: str | os.PathLike, image) -> str:
     """Write (H, W, 3|4) uint8 (or float in [0, 1]) as PNG, atomically: no half-written file.
 
@@ -111,12 +106,15 @@ def read_png(path: str | os.PathLike) -> np.ndarray:
     try:  # Pillow, imageio's reader for PNG, alone: no probing of other plugins (and their warnings) on a bad file
         arr = np.asarray(iio.imread(path, plugin="pillow"))
     except Exception as exc:  # Pillow raises many kinds
-        with open(path, "rb") as fh:
-            head = fh.read(len(PNG_SIGNATURE))
+        try:
+            with open(path, "rb") as fh:
+                head = fh.read(len(PNG_SIGNATURE))
+        except OSError as os_exc:
+            raise InputError(f"image {path}: expected a readable file, got {os_exc.strerror or os_exc}") from None
         if head != PNG_SIGNATURE:
             got = "an empty file" if not head else "a file that is not one (it does not start with PNG's signature)"
             raise InputError(f"image {path}: expected a PNG file, got {got}") from None
-        raise InputError(f"image {path}: expected a readable PNG, got a damaged one: {_first_line(exc)}") from None
+        raise InputError(f"image {path}: expected a readable PNG, got a damaged one: {first_line(exc)}") from None
     if arr.dtype == np.uint16:
         arr = np.rint(arr.astype(np.float64) / 257.0).astype(np.uint8)
     elif arr.dtype != np.uint8:

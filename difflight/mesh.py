@@ -22,7 +22,7 @@ import jax
 import numpy as np
 
 from . import memory
-from .errors import InputError
+from .errors import InputError, first_line
 
 BUILTINS = ("teapot", "torus", "sphere")
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".glb", ".gltf", ".off")
@@ -162,9 +162,9 @@ def load_mesh(path: str | os.PathLike) -> Mesh:
     suffix = os.path.splitext(path)[1].lower()
     if suffix not in MESH_SUFFIXES:
         raise InputError(f"mesh file {path}: expected one of {', '.join(MESH_SUFFIXES)}, got {suffix or 'no suffix'}")
-    if suffix == ".stl":
-        _check_stl(path)
     try:
+        if suffix == ".stl":
+            _check_stl(path)
         # Not force="mesh": trimesh then copies each geometry without its cache, which drops the
         # file's own normals. Bake a scene's transforms here instead, normals included.
         loaded = trimesh.load(path, process=False)
@@ -190,11 +190,13 @@ def load_mesh(path: str | os.PathLike) -> Mesh:
             f"mesh file {path}: expected the Python package {exc.name or exc} that trimesh needs "
             "to read it, got none installed"
         ) from None
+    except InputError:
+        raise
+    except OSError as exc:
+        raise InputError(f"mesh file {path}: expected a readable file, got {exc.strerror or exc}") from None
     except Exception as exc:  # trimesh raises many kinds for corrupt files, some over several lines
-        text = str(exc).strip()
         raise InputError(
-            f"mesh file {path}: expected a readable {suffix[1:].upper()} mesh, got an error: "
-            f"{text.splitlines()[0] if text else type(exc).__name__}"
+            f"mesh file {path}: expected a readable {suffix[1:].upper()} mesh, got an error: {first_line(exc)}"
         ) from None
     if not parts:
         raise InputError(f"mesh file {path}: expected a mesh with at least one triangle, got no faces")

@@ -238,14 +238,6 @@ def make_server(scene: Scene, port: int = 0, target: bytes | None = None, page: 
         raise InputError(f"--port {port}: expected a free port on {HOST}, got {exc.strerror or exc}") from None
 
 
-class _Stop(Exception):
-    """Raised in the main thread by `serve`'s SIGINT and SIGTERM handlers."""
-
-
-def _stop(signum, frame):
-    raise _Stop(signum)
-
-
 def serve(
     scene: Scene,
     port: int = DEFAULT_PORT,
@@ -257,31 +249,42 @@ def serve(
     """Serve until SIGINT (Ctrl-C) or SIGTERM; print the URL on one line, and ``stopped`` on
     stderr at the end. Returns 0.
 
-    In the main thread, its own handlers for both signals replace what it inherited while it
-    serves: a shell starts a background job with SIGINT ignored, and SIGTERM's default would end
-    the process without closing the server.
+    scene: what the page draws; port: where (0: any free port); target: a PNG's bytes for the
+    loss panel, or None; page: ``ex11_01`` or ``ex11_02``'s controls (None: the scene's);
+    open_browser: open the page in the system's browser; query: appended to the URL.
+
+    Its own handlers for both signals replace what it inherited while it serves (a shell starts
+    a background job with SIGINT ignored, and SIGTERM's default would end the process without
+    closing the server), and are put back after. A handler only asks the server to stop, from a
+    thread of its own, so a signal never interrupts a request half-way. Signals reach the main
+    thread only: elsewhere, use `make_server` and its ``serve_forever`` and ``shutdown``.
     """
     import sys
     import webbrowser
 
+    if threading.current_thread() is not threading.main_thread():
+        raise RuntimeError(
+            "difflight.view.serve: call it in the main thread (signals stop it); elsewhere use make_server"
+        )
     server = make_server(scene, port, target, page)
     url = server.url + (f"?{query}" if query else "")
-    previous = {}
+    stopping = threading.Event()
+
+    def stop(signum, frame):
+        if not stopping.is_set():  # a second signal while stopping changes nothing
+            stopping.set()
+            threading.Thread(target=server.shutdown, daemon=True).start()
+
+    previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                previous[sig] = signal.signal(sig, _stop)
         print(url, flush=True)
         if open_browser:
             threading.Thread(target=webbrowser.open, args=(url,), daemon=True).start()
         server.serve_forever(poll_interval=0.2)
-    except (_Stop, KeyboardInterrupt):
-        for sig in previous:  # a second signal while stopping changes nothing
-            signal.signal(sig, signal.SIG_IGN)
         print("stopped", file=sys.stderr, flush=True)
     finally:
+        server.server_close()
         for sig, handler in previous.items():
             if handler is not None:  # None: a handler set outside Python, which cannot be put back
                 signal.signal(sig, handler)
-        server.server_close()
     return 0

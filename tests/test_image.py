@@ -60,3 +60,22 @@ def test_bad_files_are_one_line_naming_the_file(tmp_path, recwarn):
 def test_missing_file(tmp_path):
     with pytest.raises(dl.InputError, match="nothere.png: expected an existing image file"):
         dl.read_png(tmp_path / "nothere.png")
+
+
+def test_an_unreadable_file_is_one_line_naming_it(tmp_path, monkeypatch):
+    """A file that cannot be opened (permissions, as for a user who is not root) is one line
+    naming it, for an image and for a mesh, not an OSError's traceback."""
+
+    def denied(*args, **kw):
+        raise PermissionError(13, "Permission denied")
+
+    png, stl = tmp_path / "t.png", tmp_path / "m.stl"
+    png.write_bytes(b"not a png")
+    stl.write_bytes(b"\0" * 100)
+    monkeypatch.setattr("difflight.image.open", denied, raising=False)
+    monkeypatch.setattr("difflight.mesh.open", denied, raising=False)
+    for call, path in ((dl.read_png, png), (dl.load_mesh, stl)):
+        with pytest.raises(dl.InputError) as exc:
+            call(path)
+        msg = str(exc.value)
+        assert "\n" not in msg and str(path) in msg and "expected a readable file, got Permission denied" in msg, msg

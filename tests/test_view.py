@@ -449,6 +449,25 @@ def test_view_stops_cleanly_on_sigint_ignored_at_start_and_on_sigterm(sig, sigin
     assert "Traceback" not in err and err.strip().splitlines()[-1] == "stopped", err
 
 
+def test_serve_stops_on_sigterm_and_puts_the_handlers_back(capsys):
+    """In the main thread `serve` stops on SIGTERM with 0 and ``stopped`` and then the process's
+    own handlers are back; off the main thread, where no signal reaches it, it refuses."""
+    before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    timer = threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGTERM))
+    timer.start()
+    try:
+        assert view.serve(dl.preset("ex11_02"), 0, open_browser=False) == 0
+    finally:
+        timer.cancel()
+    assert capsys.readouterr().err.strip().splitlines()[-1] == "stopped"
+    assert {sig: signal.getsignal(sig) for sig in before} == before
+    errors = []
+    t = threading.Thread(target=lambda: errors.append(pytest.raises(RuntimeError, view.serve, dl.preset("ex11_02"), 0)))
+    t.start()
+    t.join(20)
+    assert len(errors) == 1 and "main thread" in str(errors[0].value)
+
+
 def test_server_binds_127_0_0_1_only():
     s = view.make_server(dl.preset("ex11_01"), 0)
     try:
