@@ -22,8 +22,8 @@ DEFAULT_VIEW_PORT = 8000
 CACHE_DIR = os.path.join(os.path.expanduser("~"), ".cache", "difflight", "jax")
 # The cache keeps at most about this many bytes: beyond it, the least recently used programs
 # are deleted, down to three quarters of it, when the command line starts, at most once every
-# `CACHE_PRUNE_EVERY_S`. (JAX's own size limit scans the whole directory on every write: a
-# quarter of a second per program at 8,000 entries.) One scene's programs take about 1-3 MB.
+# `CACHE_PRUNE_EVERY_S`, rather than by JAX's own size limit, which scans the whole directory
+# on every write (docs/performance.md).
 CACHE_MAX_BYTES = 1 << 30
 CACHE_PRUNE_EVERY_S = 24 * 3600
 

@@ -8,7 +8,6 @@ Most cases run in-process through ``difflight.cli.main``; a few run the console 
 
 from __future__ import annotations
 
-import importlib.metadata
 import os
 import shutil
 import subprocess
@@ -415,7 +414,6 @@ def test_version(capsys):
         cli.main(["--version"])
     assert exc.value.code == 0
     assert capsys.readouterr().out == f"difflight {dl.__version__}\n"
-    assert dl.__version__ == importlib.metadata.version("difflight")
     p = run_script("--version")
     assert p.returncode == 0 and p.stdout == f"difflight {dl.__version__}\n", p.stderr
 

@@ -517,7 +517,7 @@ def test_view_bad_input_exits_2_with_one_line(capsys, tmp_path, busy_port, monke
     assert opened == []
 
 
-def test_parity_browser_command_prints_the_renderer():
+def test_parity_browser_command_prints_the_renderer(browser):  # browser: Chromium is there (or CI fails)
     # a process of its own: Playwright's sync API allows one driver per thread, and this session's is in use
     env = dict(os.environ, PYTHONPATH=os.path.dirname(DOCS) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     p = subprocess.run(

@@ -44,9 +44,9 @@ def test_fence_keeps_every_value_and_passes_gradients_and_vmap():
 
 def test_stage_jit_keeps_its_options_and_nests():
     # the stages compile without XLA's YNNPACK fusions (their identity products and short
-    # reductions run 2-4x slower there); this jaxlib must accept the option, or that speed is lost
+    # reductions run slower there); this jaxlib must accept the option, or that speed is lost
     assert xla.compiler_options() == {"xla_cpu_experimental_ynn_fusion_type": ""}
-    # and the set-up stages compile with its older loop emitters (half the compile time)
+    # and the set-up stages compile with its older loop emitters (faster to compile)
     assert xla.compiler_options(quick=True) == {
         "xla_cpu_experimental_ynn_fusion_type": "",
         "xla_cpu_use_fusion_emitters": False,

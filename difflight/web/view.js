@@ -2,7 +2,7 @@
 // sources of difflight.reference (fetched from /shaders.json, never copied here) and the
 // scene, vertex layout and float32 uniforms that Python computes (/scene.json).
 //
-// window.difflight is the test hook (see README, "The lecture's pages in a browser"): its
+// window.difflight is the test hook (docs/browser.md, "The page hook, for automation"): its
 // methods wait for its `ready` promise and return Promises: render(params) -> base64 RGBA, top
 // row first; pixels(); state(); set(params); setTarget(url); loss(params?); lossCurve(values?,
 // params?); ... and the properties renderer, ready.
