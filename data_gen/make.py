@@ -82,6 +82,7 @@ import numpy as np
 
 import difflight as dl
 from difflight.errors import InputError
+from difflight.memory import check_memory
 from difflight.mesh import BUILTINS
 from difflight.scene import INTERPS, MAX_SIZE, MODELS, default_ambient
 
@@ -305,12 +306,7 @@ def generate(args: argparse.Namespace) -> dict:
     check_out(args.out, args.force)
     mesh = dl.builtin(args.mesh)
     w, h = args.size
-    try:
-        from difflight.memory import check_memory
-    except ImportError:
-        check_memory = None
-    if check_memory is not None:
-        check_memory(len(mesh.faces), w, h)
+    check_memory(len(mesh.faces), w, h)
     try:
         driver = reference.driver()
     except reference.DriverUnavailable as exc:

@@ -25,18 +25,10 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from .errors import InputError
 from .fitting import Problem, solve_batch, solver_of, target_and_mask
 from .image import read_png
-from .parameters import check_fit_names, to_unconstrained, with_defaults
+from .parameters import DEFAULT_FIT, check_fit_names, to_unconstrained, with_defaults
 from .pipeline import fixed_of, params_of
 from .scene import load_scene
 from .xla import jit
-
-DEFAULT_FIT = {
-    "lambert": ["color"],
-    "phong": ["color", "shininess"],
-    "blinn": ["color", "shininess"],
-    "toon": ["color"],
-    "minnaert": ["color", "k"],
-}
 
 
 def _load_manifest(root: str) -> dict:
@@ -54,16 +46,9 @@ def _load_manifest(root: str) -> dict:
     return doc
 
 
-def _start(scene, names):
-    """The sample's scene with the fitted parameters at the lecture's defaults."""
-    return with_defaults(scene, names)
-
-
 def _group_key(scene, names):
     return (
-        scene.material.model,
-        scene.material.interp,
-        scene.light.kind,
+        scene.shading,
         tuple(names),
         json.dumps(scene.mesh_spec, sort_keys=True),
         scene.size,
@@ -128,6 +113,7 @@ def fit_dataset(
     t0 = time.perf_counter()
     doc = _load_manifest(root)
     devices = list(devices if devices is not None else jax.devices())
+    chosen = solver_of(solver, rtol, atol)  # a bad solver is refused before any work
     groups: dict = {}
     for entry in doc["samples"]:
         true = load_scene(os.path.join(root, entry["scene"]))
@@ -138,7 +124,7 @@ def fit_dataset(
     out = []
     for members in groups.values():
         entries, trues, names = [m[0] for m in members], [m[1] for m in members], members[0][2]
-        starts = [_start(t, names) for t in trues]
+        starts = [with_defaults(t, names) for t in trues]  # the fitted ones at the lecture's
         first = starts[0]
         fixed = fixed_of(first)
         cfg = first.shading
@@ -150,13 +136,9 @@ def fit_dataset(
             tgts.append(tf)
             masks.append(m.astype(np.float32))
             u0s.append({n: to_unconstrained(n, base[n]) for n in names})
+        base, tgt, mask = (_stack(x, shard) for x in (bases, tgts, masks))
         problem = Problem(
-            cfg,
-            tuple(names),
-            solver_of(solver, rtol, atol),
-            max_steps,
-            fixed,
-            *(_stack(x, shard) for x in (bases, tgts, masks)),
+            config=cfg, names=names, solver=chosen, max_steps=max_steps, fixed=fixed, base=base, target=tgt, mask=mask
         )
         natural, result, steps, rss = _solve_rows(problem, _stack(u0s, shard))
         ok = result == optx.RESULTS.successful
@@ -172,9 +154,9 @@ def fit_dataset(
             out.append(
                 {
                     "id": e["id"],
-                    "model": cfg[0],
-                    "interp": cfg[1],
-                    "light": cfg[2],
+                    "model": cfg.model,
+                    "interp": cfg.interp,
+                    "light": cfg.light,
                     "params": {nm: np.asarray(natural[nm][k]).tolist() for nm in names},
                     "true": {nm: e["params"].get(nm) for nm in names},
                     "loss": float(rss[k]) / nobs,

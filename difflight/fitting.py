@@ -1,14 +1,12 @@
 """Fitting: recover material and light parameters from an image, with optimistix.
 
-Geometry and camera are fixed in a fit, so the scene is rasterized once (`render.fixed_of`),
+Geometry and camera are fixed in a fit, so the scene is rasterized once (`pipeline.fixed_of`),
 outside the solve; each solver step only re-shades. The whole solve is one compiled function of
 one `Problem`, cached by its shapes and static fields, so a second fit of the same shapes does
 not compile again.
 
-Bounds are kept by reparametrization (`difflight.parameters`): colours, ambient, k and toon
-levels through a sigmoid (in (0, 1)), shininess through exp (> 0), a light direction as a unit
-vector (``u / |u|``, with a residual ``|u|^2 - 1`` that pins the free scale), a light position
-free.
+Bounds are kept by reparametrization, each parameter by its bound in the table
+(`difflight.parameters`).
 
 Standard errors come from the Gauss-Newton covariance at the solution,
 ``s^2 (J^T J)^+`` with ``J`` the Jacobian of the residuals in the natural parameters and
@@ -30,7 +28,7 @@ import optimistix as optx
 
 from .errors import InputError
 from .image import read_png
-from .parameters import BOUNDS, FITTABLE, check_fit_names, from_unconstrained, to_unconstrained, used_parameters
+from .parameters import BOUNDS, check_fit_names, from_unconstrained, to_unconstrained
 from .pipeline import Fixed, fixed_ahead, params_of, shade
 from .scene import Scene, ShadingConfig
 from .xla import ahead, jit
@@ -415,7 +413,7 @@ def fit(
         its values of the fitted ones are the initial values.
     target: (H, W, 3) uint8, uint16 or float image in [0, 1] at the scene's size, top row first,
         or (H, W) grey, or a PNG path; an RGBA one (H, W, 4) uses alpha > 0 as the mask.
-    fit: names among `FITTABLE` that the scene's model and light read (`used_parameters`).
+    fit: names among `difflight.FITTABLE` that the scene's model and light read (`used_parameters`).
     solver: ``"lm"`` (Levenberg-Marquardt, the default), ``"gauss-newton"``, ``"dogleg"`` or
         ``"bfgs"``, or a configured optimistix instance: an ``optx.AbstractLeastSquaresSolver``
         (``optx.LevenbergMarquardt(rtol=..., atol=...)``, ...) or an ``optx.AbstractMinimiser``
@@ -480,7 +478,6 @@ def fit(
 
 
 __all__ = [
-    "FITTABLE",
     "FitResult",
     "Problem",
     "SOLVERS",
@@ -490,5 +487,4 @@ __all__ = [
     "solver_of",
     "target_and_mask",
     "target_to_device",
-    "used_parameters",
 ]

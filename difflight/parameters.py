@@ -34,7 +34,8 @@ class Parameter(NamedTuple):
     bound: one of `BOUND_KINDS`. models, lights: the reflection models and light kinds whose
     shading reads it. fittable: whether `difflight.fit` may move it. section, field: where a
     `Scene` keeps it (``scene.material.color``: ``"material"``, ``"color"``); read: the
-    attribute of that section that gives its value, where not ``field`` itself.
+    attribute of that section that gives its value, where not ``field`` itself. default_fit:
+    whether `fit_dataset` fits it when told nothing (the material's own parameters).
     """
 
     name: str
@@ -46,6 +47,7 @@ class Parameter(NamedTuple):
     section: str
     field: str
     read: str | None = None
+    default_fit: bool = False
 
     def value(self, scene) -> np.ndarray:
         """The scene's value of this parameter: float32, of `shape`."""
@@ -53,11 +55,13 @@ class Parameter(NamedTuple):
 
 
 PARAMETERS = (
-    Parameter("color", (3,), "unit", MODELS, LIGHT_KINDS, True, "material", "color"),
+    Parameter("color", (3,), "unit", MODELS, LIGHT_KINDS, True, "material", "color", default_fit=True),
     # Material.ambient None stands for the model's lecture default, which ambient_rgb gives
     Parameter("ambient", (3,), "unit", MODELS, LIGHT_KINDS, True, "material", "ambient", "ambient_rgb"),
-    Parameter("shininess", (), "positive", ("phong", "blinn"), LIGHT_KINDS, True, "material", "shininess"),
-    Parameter("k", (), "unit", ("minnaert",), LIGHT_KINDS, True, "material", "k"),
+    Parameter(
+        "shininess", (), "positive", ("phong", "blinn"), LIGHT_KINDS, True, "material", "shininess", default_fit=True
+    ),
+    Parameter("k", (), "unit", ("minnaert",), LIGHT_KINDS, True, "material", "k", default_fit=True),
     Parameter("toon_levels", (4,), "unit", ("toon",), LIGHT_KINDS, True, "material", "toon_levels"),
     # a step function of the light: its derivative is zero wherever it is defined
     Parameter("toon_thresholds", (3,), "unit", ("toon",), LIGHT_KINDS, False, "material", "toon_thresholds"),
@@ -70,6 +74,8 @@ FITTABLE = tuple(p.name for p in PARAMETERS if p.fittable)
 BOUNDS = {p.name: p.bound for p in PARAMETERS if p.fittable}
 SCALARS = tuple(p.name for p in PARAMETERS if p.shape == ())
 VECTORS = tuple(p.name for p in PARAMETERS if p.shape != ())
+BY_FIELD = {(p.section, p.field): p for p in PARAMETERS}
+DEFAULT_FIT = {m: [p.name for p in PARAMETERS if p.default_fit and m in p.models] for m in MODELS}
 _EPS = 1e-4
 
 

@@ -54,7 +54,7 @@ from . import camera as cam
 from .errors import InputError, outside_stacklevel
 from .interpolate import INTERPS
 from .mesh import BUILTINS, Mesh, builtin, load_mesh
-from .parameters import PARAMETERS, scene_values
+from .parameters import BY_FIELD, scene_values
 from .reflect import LIGHT_KINDS, MODELS
 
 PRESETS = ("ex11_01", "ex11_02")
@@ -116,18 +116,13 @@ class ShadingConfig(NamedTuple):
     """Which shader a scene runs: the reflection model, the interpolation and the light kind.
 
     model: one of `difflight.MODELS`; interp: one of `difflight.INTERPS`; light: one of
-    `difflight.LIGHT_KINDS`. Hashable, so that it is a static argument of a compiled function; `Scene.shading` (or
-    ``ShadingConfig.of(scene)``) makes it from a scene.
+    `difflight.LIGHT_KINDS`. Hashable, so that it is a static argument of a compiled function;
+    `Scene.shading` makes it from a scene.
     """
 
     model: str
     interp: str
     light: str
-
-    @classmethod
-    def of(cls, scene: Scene) -> ShadingConfig:
-        """The scene's configuration, `Scene.shading`."""
-        return scene.shading
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -312,7 +307,6 @@ def validate(s: Scene) -> None:
     _check_parameters(src, "material", s.material)
 
 
-_ROWS = {(p.section, p.field): p for p in PARAMETERS}  # the table's rows by where a Scene keeps them
 _RANGE = {"unit": (0.0, 1.0), "positive": (0.0, math.inf)}  # a positive one may be 0 in a scene
 
 
@@ -320,7 +314,7 @@ def _check_parameters(src: str, name: str, section) -> None:
     """Check the fields of ``section`` (a Light or Material, called ``name``) that the table of
     parameters has, in field order, by their shape and bound."""
     for f in dataclasses.fields(section):
-        p, value = _ROWS.get((name, f.name)), getattr(section, f.name)
+        p, value = BY_FIELD.get((name, f.name)), getattr(section, f.name)
         if p is None or (value is None and f.default is None):  # None: the default that `read` gives
             continue
         key = f"{name}.{f.name}"
@@ -424,7 +418,7 @@ def scene_to_dict(scene: Scene, mesh: dict | None = None) -> dict:
     fl = lambda v: [float(x) for x in v]  # noqa: E731
 
     def section(name, obj):  # the parameters as the shading reads them (ambient: ambient_rgb)
-        rows = ((f.name, _ROWS.get((name, f.name))) for f in dataclasses.fields(obj))
+        rows = ((f.name, BY_FIELD.get((name, f.name))) for f in dataclasses.fields(obj))
         return {
             k: getattr(obj, k) if p is None else (fl if p.shape else float)(getattr(obj, p.read or p.field))
             for k, p in rows

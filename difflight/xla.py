@@ -121,7 +121,7 @@ def _map_limit() -> int:
 
 
 def _mappings() -> int:
-    """How many memory mappings this process holds (``/proc/self/maps``: a few ms at 30,000)."""
+    """How many memory mappings this process holds (the lines of ``/proc/self/maps``)."""
     try:
         with open("/proc/self/maps", "rb") as f:
             return f.read().count(b"\n")

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import difflight as dl
-from difflight import fitting, landscape, parameters, pipeline
+from difflight import landscape, parameters, pipeline
 from difflight.parameters import PARAMETERS
 from difflight.reflect import LIGHT_KINDS, MODELS, REFLECTION
 
@@ -32,7 +32,7 @@ def test_the_lists_of_names_are_the_tables():
     assert set(OTHER) == set(names)  # a new row needs a value here, so that the test below reads it
     assert parameters.PARAM_NAMES == pipeline.PARAM_NAMES == dl.ops.PARAM_NAMES == names
     fittable = tuple(p.name for p in PARAMETERS if p.fittable)
-    assert parameters.FITTABLE == fitting.FITTABLE == dl.FITTABLE == fittable
+    assert parameters.FITTABLE == dl.FITTABLE == fittable
     assert parameters.BOUNDS == {p.name: p.bound for p in PARAMETERS if p.fittable}
     assert set(landscape.SCALARS) == {p.name for p in PARAMETERS if p.shape == ()}
     assert set(landscape.VECTORS) == {p.name for p in PARAMETERS if p.shape != ()}
@@ -50,7 +50,7 @@ def test_the_lists_of_names_are_the_tables():
             )
             read = {p.name for p in PARAMETERS if model in p.models and light in p.lights}
             assert set(parameters.read_by(model, light)) == read
-            assert fitting.used_parameters(scene) == {n for n in read if parameters.BY_NAME[n].fittable}
+            assert parameters.used_parameters(scene) == {n for n in read if parameters.BY_NAME[n].fittable}
 
 
 @pytest.mark.parametrize("light", LIGHT_KINDS)
