@@ -147,7 +147,7 @@ def _fragment_colors(config: ShadingConfig, fixed: Fixed, params: dict):
 _shade = jit(shade, static_argnums=(0,))
 
 
-def _check_params(scene: Scene, params: dict) -> None:
+def _check_params(params: dict) -> None:
     unknown = sorted(set(params) - set(PARAM_NAMES))
     if unknown:
         raise InputError(f"params: expected names among {', '.join(PARAM_NAMES)}, got {', '.join(unknown)}")
@@ -168,7 +168,7 @@ def renderer(scene: Scene) -> Callable[[dict], jax.Array]:
     config = scene.shading
 
     def f(params: dict):
-        _check_params(scene, params)
+        _check_params(params)
         return _shade(config, fixed, {**defaults, **params})
 
     f.fixed, f.defaults, f.config = fixed, defaults, config
