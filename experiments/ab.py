@@ -4,8 +4,9 @@
 
 Whole-process comparisons drift by more than a few per cent on a shared machine; here both
 versions render the same scenes in the same process, alternating call by call, so each pair of
-calls sees the same moment of the machine. The other revision's ``difflight/`` is extracted
-with ``git archive`` and imported as a second package. Each row first checks that both give the
+calls sees the same moment of the machine; the scenes are the benchmark's. The other revision's
+``difflight/`` is extracted with ``git archive`` and imported as a second package (its data
+files, the shaders and presets, are read from this tree's installed package). Each row first checks that both give the
 same bytes, then prints both medians and the median of the per-round ratios (this tree over
 REV: below 1 is faster). The last row is a warm fit of colour and shininess.
 """
@@ -15,15 +16,14 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
-import statistics
 import subprocess
 import sys
 import tempfile
-import time
 
 import numpy as np
 
 import difflight as dl
+from experiments import bench
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCENES = (  # (mesh, about how many triangles, size): the bench's speed-target rows
@@ -47,30 +47,31 @@ def load_revision(rev: str, where: str):
 
 
 def scene_of(pkg, kind: str, count: int, size: int):
-    """The bench's scene (`experiments.bench.mesh_of`) built with ``pkg``'s own classes."""
-    from experiments.bench import mesh_of
-
-    m = mesh_of(kind, count)
+    """The benchmark's scene (`experiments.bench.scene_of`: its mesh, pose, camera and material),
+    built with ``pkg``'s own classes."""
+    m = bench.mesh_of(kind, count)
+    ref = bench.scene_of(m, size)
     mesh = pkg.make_mesh(np.asarray(m.vertices), np.asarray(m.faces), np.asarray(m.normals), name=m.name)
-    return pkg.Scene(mesh=mesh, size=(size, size))
+    return pkg.Scene(
+        mesh=mesh,
+        size=ref.size,
+        rotate_deg=ref.rotate_deg,
+        camera=pkg.Camera(eye=ref.camera.eye),
+        material=pkg.Material(model=ref.material.model, interp=ref.material.interp),
+    )
 
 
 def interleaved(a, b, rounds: int) -> tuple[float, float, float]:
-    """Medians of ``a()`` and ``b()`` in seconds, alternating which goes first, and the median
-    of the per-round ratios a / b."""
-    ta, tb = [], []
-    for k in range(rounds):
-        for fn, out in ((a, ta), (b, tb)) if k % 2 == 0 else ((b, tb), (a, ta)):
-            t = time.perf_counter()
-            fn()
-            out.append(time.perf_counter() - t)
-    return statistics.median(ta), statistics.median(tb), statistics.median(x / y for x, y in zip(ta, tb))
+    """Medians of ``a()`` and ``b()`` in seconds, and the median of the per-round ratios a / b
+    (`experiments.bench.timed_rounds`, at least ``rounds`` rounds)."""
+    (ma, mb), (ratio,), _ = bench.timed_rounds([a, b], rounds)
+    return ma, mb, ratio
 
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(prog="python -m experiments.ab", description=__doc__.split("\n\n")[0])
     ap.add_argument("rev", help="the git revision to compare with (a commit, a tag, HEAD~3)")
-    ap.add_argument("--rounds", type=int, default=50, help="calls of each side per row")
+    ap.add_argument("--rounds", type=int, default=50, help="calls of each side per row, at least")
     ap.add_argument("--quick", action="store_true", help="without the 1M-triangle row")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as where:
