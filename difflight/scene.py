@@ -375,6 +375,8 @@ def scene_from_dict(doc: dict, source: str = "<scene>", base_dir: str = ".") -> 
             mesh = builtin(m["builtin"], **res)
         except TypeError:
             _fail(source, "mesh.resolution", "keys stacks, slices (sphere) or major, minor (torus)", res)
+        except InputError as exc:  # too large for the memory at hand: said in the scene file's terms
+            raise InputError(f"{source}: mesh.resolution: {exc}") from None
     else:
         if not isinstance(m["path"], str):
             _fail(source, "mesh.path", "a file name", m["path"])

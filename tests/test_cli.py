@@ -320,6 +320,18 @@ def test_missing_mesh_file(capsys, tmp_path, out_dir):
     assert_user_error(rc, err, out, "gone.obj")
 
 
+def test_builtin_resolution_beyond_memory_names_the_scene_file(capsys, tmp_path, out_dir):
+    path = tmp_path / "huge.toml"
+    path.write_text(
+        SCENE.replace("resolution = { stacks = 8, slices = 16 }", "resolution = { stacks = 100000, slices = 100000 }")
+    )
+    out = out_dir / "out.png"
+    rc, _, err = run(capsys, "render", path, "-o", out)
+    assert_user_error(
+        rc, err, out, "huge.toml: mesh.resolution: built-in sphere", "expected a mesh that fits in memory"
+    )
+
+
 def test_output_folder_does_not_exist(capsys, scene_file, tmp_path):
     out = tmp_path / "no" / "such" / "folder" / "out.png"
     rc, stdout, err = run(capsys, "render", scene_file, "-o", out)
