@@ -18,6 +18,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .fp32 import mat_vec, mul
 from .xla import jit
@@ -42,8 +43,13 @@ def clip_positions(vertices, mv, proj):
 # window coordinates within [0, size] and the fixed-point edge functions exact.
 PLANES = ((0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0), (2, -1.0), (2, 1.0))
 _NMAX = 3 + len(PLANES)  # a triangle clipped by 6 planes has at most 9 vertices
-_FAN = _NMAX - 2  # ... and becomes a fan of at most 7 triangles
-SUB_TRIS = 8  # room for the up to 7 triangles one clipped triangle becomes (order key = 8 t + j)
+FAN = _NMAX - 2  # ... and becomes a fan of at most 7 triangles
+# the fan's triangles as slots of the clipped polygon, Mesa's emit_poly: (p[i-1], p[i], p[0]);
+# taken in the default integer type where used, as every other index
+_FAN_SLOTS = np.stack([np.arange(1, _NMAX - 1), np.arange(2, _NMAX), np.zeros(FAN, int)], axis=1)
+# fan triangle j of triangle t is drawn in order SUB_TRIS t + j: room for a whole fan, rounded
+# up to a power of two (8)
+SUB_TRIS = 1 << (FAN - 1).bit_length()
 
 
 def _plane_dist(v, axis, sign):
@@ -52,7 +58,7 @@ def _plane_dist(v, axis, sign):
 
 
 @jit
-def _tri_codes(clip, faces):
+def clip_codes(clip, faces):
     """(T,) int8 per triangle: the OR of its vertices' outcodes (bit k: outside clip plane k),
     or -1 where all three lie outside one plane (culled). Computed on the device: only these
     bytes come back to the host, which sizes the clipping from them."""
@@ -68,7 +74,7 @@ class ClipRecipe(NamedTuple):
     """How the vertices of clipped triangles derive from the original three, stage by stage.
 
     For each clip stage s and output slot: ``new = a + t (b - a)`` where ``fresh``, else a copy
-    of slot ``a`` (a, b index the previous stage's slots). ``fan`` (7, 3) picks the final fan.
+    of slot ``a`` (a, b index the previous stage's slots). `_FAN_SLOTS` (7, 3) picks the final fan.
     Applying the recipe to any per-vertex attribute gives exactly the driver's clipped values.
     """
 
@@ -93,12 +99,10 @@ def apply_recipe(recipe: ClipRecipe, corner):
         a = jnp.take_along_axis(poly, recipe.a[s][..., None], axis=1)
         b = jnp.take_along_axis(poly, recipe.b[s][..., None], axis=1)
         poly = jnp.where(recipe.fresh[s][..., None], _lerp(a, recipe.t[s], b), a)
-    j = jnp.arange(1, _NMAX - 1)
-    fan = jnp.stack([j, j + 1, jnp.zeros_like(j)], axis=1)  # Mesa's emit_poly: (p[i-1], p[i], p[0])
-    return poly[:, fan]
+    return poly[:, jnp.asarray(_FAN_SLOTS, int)]
 
 
-@jax.jit  # also called inside `triangles._prepare`: a nested jit takes no compiler options
+@jax.jit  # also called inside `triangles.prepare_corners`: a nested jit takes no compiler options
 def clip_triangles(tri_clip, mask):
     """Clip triangles against the view volume with the arithmetic of Mesa's clipper.
 
@@ -153,14 +157,13 @@ def clip_triangles(tri_clip, mask):
     new = jnp.zeros((n, _NMAX), bool)
     for s in range(len(PLANES)):
         new = jnp.where(fr[s], True, jnp.take_along_axis(new, a[s], axis=1))
-    j = jnp.arange(1, _NMAX - 1)
-    fan = jnp.stack([j, j + 1, jnp.zeros_like(j)], axis=1)
-    valid = (j[None, :] + 1) < count[:, None]
+    fan = jnp.asarray(_FAN_SLOTS, int)
+    valid = fan[None, :, 1] < count[:, None]  # fan triangle i needs slot i + 2
     recipe = ClipRecipe(a, b, tt, fr, new[:, fan], valid)
     return recipe, poly[:, fan]
 
 
-def _no_clip(dtype):
+def no_clip(dtype):
     """`clip_triangles`' outputs for no triangle: an empty recipe and no fan positions."""
     stages = (len(PLANES), 0, _NMAX)  # slot indices in the default integer type, as `clip_triangles` gives them
     recipe = ClipRecipe(
@@ -168,7 +171,7 @@ def _no_clip(dtype):
         jnp.zeros(stages, int),
         jnp.zeros(stages, dtype),
         jnp.zeros(stages, bool),
-        jnp.zeros((0, _FAN, 3), bool),
-        jnp.zeros((0, _FAN), bool),
+        jnp.zeros((0, FAN, 3), bool),
+        jnp.zeros((0, FAN), bool),
     )
-    return recipe, jnp.zeros((0, _FAN, 3, 4), dtype)
+    return recipe, jnp.zeros((0, FAN, 3, 4), dtype)

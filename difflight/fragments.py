@@ -2,7 +2,8 @@
 
 A primitive's box is cut into bands of `BAND` rows, and a band's samples are exactly its
 covered pixels, row after row: each row's span follows from the exact edge functions
-(`_bands`), and `_cover` depth-tests those samples only. GL's rules here (docs/conventions.md,
+(`band_spans`; `band_counts` reads their numbers back for the host's schedule), and
+`cover_bands` depth-tests those samples only. GL's rules here (docs/conventions.md,
 "Rasterization rules"): a sample is covered where all three edge functions, with the tie rule's
 bias, are >= 0; depth is ``z_w`` interpolated linearly in window space (the plane
 `triangles.plane_eval`), quantized to the 24-bit depth buffer (`_depth_key`) and tested LESS
@@ -25,15 +26,15 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from .clipping import _FAN, SUB_TRIS, ClipRecipe, apply_recipe
+from .clipping import FAN, SUB_TRIS, ClipRecipe, apply_recipe
 from .fp32 import mul
-from .triangles import BAND, Prims, _edge_table, plane_eval
+from .triangles import BAND, Prims, edge_table, plane_eval
 from .xla import fence, jit
 
 DEPTH_BITS = 24
 DEPTH_MAX = (1 << DEPTH_BITS) - 1
 _EMPTY = np.int64(np.iinfo(np.int64).max)  # the cleared buffer's key: no fragment
-_SPAN_BITS = 16  # `_bands` packs a row's first pixel and count into one int32
+_SPAN_BITS = 16  # `band_spans` packs a row's first pixel and count into one int32
 
 
 def _depth_key(z):
@@ -45,12 +46,12 @@ def _depth_key(z):
 
 
 @jit(quick=True)
-def _bands(snapped, bbox, prim, first):
+def band_spans(snapped, bbox, prim, first):
     """The bands ``(prim, first)`` (Nb,): rows ``first .. first + BAND - 1`` (counted from the
     box's first row) of primitive ``prim``'s box.
 
     Row j's covered pixels are i with ``e + i de_di >= 0`` for its three edge functions
-    ``e = e00 + j de_dj`` (`_edge_table`): the span ``lo <= i <= hi`` with ``lo`` the largest
+    ``e = e00 + j de_dj`` (`edge_table`): the span ``lo <= i <= hi`` with ``lo`` the largest
     ``ceil(-e / de_di)`` over edges with ``de_di > 0`` and ``hi`` the smallest
     ``floor(-e / de_di)`` over those with ``de_di < 0``, clamped to the box. The integers e and
     de_di are exact in float64 (below 2^50). The quotient is within a few float64 ulps of the
@@ -59,13 +60,13 @@ def _bands(snapped, bbox, prim, first):
     is an integer, the computed one may fall just outside it, one pixel too far into the
     triangle, and the exact edge test at the pixel before puts that right.
 
-    Returns, as `_cover` reads them: each row's first covered pixel and number of covered
+    Returns, as `cover_bands` reads them: each row's first covered pixel and number of covered
     pixels packed as ``first << 16 | count`` (Nb, BAND) int32 (both are at most 8193), and the
     band's first row (Nb,) float32.
     """
     f64, f32 = jnp.float64, jnp.float32
     corners, box = snapped[prim].astype(f64), bbox[prim].astype(f64)
-    e = _edge_table(corners[:, 0:3], corners[:, 3:6])  # (Nb, 9): exact, and cheaper than reading it
+    e = edge_table(corners[:, 0:3], corners[:, 3:6])  # (Nb, 9): exact, and cheaper than reading it
     j = (box[:, 2] + first)[:, None] + jnp.arange(BAND, dtype=f64)[None, :]  # (Nb, BAND)
     lo, hi = box[:, 0:1], box[:, 1:2]
     empty = (j > box[:, 3:4]) | (prim < 0)[:, None]  # padding (-1) has no samples
@@ -89,16 +90,27 @@ def _bands(snapped, bbox, prim, first):
 
 
 @jit(quick=True)
-def _unpack(packed):
-    """`_bands`' packed spans -> each row's first pixel and count, (Nb, BAND) float32 each."""
+def unpack_spans(packed):
+    """`band_spans`' packed spans -> each row's first pixel and count, (Nb, BAND) float32 each."""
     return (packed >> _SPAN_BITS).astype(jnp.float32), (packed & ((1 << _SPAN_BITS) - 1)).astype(jnp.float32)
 
 
+def band_counts(packed) -> np.ndarray:
+    """(Nb,) each band's number of samples, on the host, from `band_spans`' packed spans
+    (read back anyway): on the device the sum would be a loop of its own that recomputes every
+    span."""
+    rows = np.asarray(packed) & ((1 << _SPAN_BITS) - 1)
+    count = rows[:, 0].copy()
+    for r in range(1, BAND):  # column adds: numpy's sum along a short axis costs several times more
+        count += rows[:, r]
+    return count
+
+
 @jit(static_argnames=("area", "width", "hold"), donate_argnames=("buf",))
-def _cover(buf, bands, zplane, order, idx, k0, *, area: int, width: int, hold: bool = True):
+def cover_bands(buf, bands, zplane, order, idx, k0, *, area: int, width: int, hold: bool = True):
     """Depth-test the jobs ``idx`` (nchunks, n) into ``buf``.
 
-    A job is ``area`` samples of a band (``bands``: what `_bands` returns and the bands'
+    A job is ``area`` samples of a band (``bands``: what `band_spans` returns and the bands'
     primitives), from its sample ``k0`` (nchunks, n) float32 on. Sample k of a band, for k
     below its count C, is in row r, the number of row starts S_1 .. S_{BAND-1} at or below
     k, at pixel ``first_r + k - S_r``. Padding has ``k0`` beyond any band. Covered by
@@ -195,7 +207,7 @@ def _per_pixel_jit(frags: Fragments, what: str):
     mask, prims, recipe, clip_tri = frags.mask.reshape(-1), frags.prims, frags.recipe, frags.clip_tri
     prim = frags.prim.reshape(-1)
     height, width = frags.mask.shape
-    ntri = prims.xs.shape[0] - clip_tri.shape[0] * _FAN
+    ntri = prims.xs.shape[0] - clip_tri.shape[0] * FAN
     j, i = jnp.divmod(jnp.arange(width * height, dtype=jnp.int32), width)
     xs, ys, oow, perm, zp = (a[prim] for a in (prims.xs, prims.ys, prims.oow, prims.perm, prims.zplane))
     depth = plane_eval((zp[:, 0], zp[:, 1], zp[:, 2]), i, j)
@@ -224,19 +236,19 @@ def _per_pixel(frags: Fragments, what: str):
 
 
 @jit(static_argnums=0)
-def _empty(n: int):
+def empty_buffer(n: int):
     """The cleared depth buffer: ``n`` empty keys, made on the device."""
     return jnp.full(n, _EMPTY, jnp.int64)
 
 
 @jit(static_argnames=("width", "height", "ntri"))
-def _resolve(buf, clip_slot, *, width: int, height: int, ntri: int):
+def resolve_depth(buf, clip_slot, *, width: int, height: int, ntri: int):
     """Winning keys -> (tri, mask, prim) per pixel (GL row order)."""
     mask = buf != _EMPTY
     order = jnp.where(mask, buf & 0xFFFFFFFF, 0)
     tri = (order // SUB_TRIS).astype(jnp.int32)
     sub = (order % SUB_TRIS).astype(jnp.int32)
     slot = clip_slot[tri]
-    prim = jnp.where(slot >= 0, ntri + slot * _FAN + sub, tri).astype(jnp.int32)
+    prim = jnp.where(slot >= 0, ntri + slot * FAN + sub, tri).astype(jnp.int32)
     shape = (height, width)
     return jnp.where(mask, tri, -1).reshape(shape), mask.reshape(shape), jnp.where(mask, prim, 0).reshape(shape)

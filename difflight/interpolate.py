@@ -30,7 +30,7 @@ import numpy as np
 from .clipping import ClipRecipe, apply_recipe
 from .fp32 import inv_length, mat_vec, mul, normalize, scale_unit
 from .fragments import Fragments
-from .schedule import _shape_count
+from .schedule import shape_count
 from .triangles import plane_eval, plane_from_geometry, plane_geometry
 from .xla import fence, jit
 
@@ -130,10 +130,10 @@ def fragment_list(frags: Fragments, faces: np.ndarray, nverts: int | None = None
     verts, vrank = _mark(nverts, np.take(faces, tris, axis=0).reshape(-1))
     n, q, m = len(pix), len(vis), len(verts)
     out = FragmentList(
-        np.full(_shape_count(n, 64), mask.size, np.int32),
-        np.zeros(_shape_count(q, 16), np.int32),
+        np.full(shape_count(n, 64), mask.size, np.int32),
+        np.zeros(shape_count(q, 16), np.int32),
         rank,
-        np.zeros(_shape_count(m, 16), np.int32),
+        np.zeros(shape_count(m, 16), np.int32),
         vrank,
     )
     out.pix[:n], out.vis[:q], out.verts[:m] = pix, vis, verts
@@ -184,9 +184,8 @@ def interpolate_corners(ps: PixelSetup, corner_attr, ntri: int):
     """
     vals = _prim_corner_values(ps, corner_attr, ntri)  # (Q, 3, C)
     a_w = fence(mul(jnp.swapaxes(vals, -1, -2), ps.oow[:, None, :]), ndim=2)  # (Q, C, 3)
-    coef = fence(
-        jnp.stack(plane_from_geometry(ps.geom[:, None, :], a_w), axis=-1), ndim=2
-    )  # (Q, C, 3), once per primitive
+    # (Q, C, 3), once per primitive
+    coef = fence(jnp.stack(plane_from_geometry(ps.geom[:, None, :], a_w), axis=-1), ndim=2)
     coef = coef[ps.prim]  # (N, C, 3), one gather
     out = mul(plane_eval(tuple(coef[..., k] for k in range(3)), ps.i[..., None], ps.j[..., None]), ps.inv_w[..., None])
     return fence(jnp.where(ps.valid[..., None], out, 0.0))  # once, not once per consumer

@@ -74,9 +74,8 @@ def _surface_inputs(scene: Scene, frags: fragments.Fragments | None, once: bool 
             stacklevel=outside_stacklevel(),
         )
     m, d = scene.mesh.device, scene.device
-    face_normals = (
-        scene.mesh.device_face_normals if scene.material.interp == "flat" else np.zeros((0, 3), np.float32)
-    )  # only flat uses them
+    # only flat uses the face normals
+    face_normals = scene.mesh.device_face_normals if scene.material.interp == "flat" else np.zeros((0, 3), np.float32)
     return (
         m["vertices"],
         m["normals"],
@@ -85,8 +84,8 @@ def _surface_inputs(scene: Scene, frags: fragments.Fragments | None, once: bool 
         d["mv"],
         d["normal"],
         interp_mod.surface_fragments(frags),
-        fl,
-    )  # numpy: moved with the call
+        fl,  # numpy: moved with the call
+    )
 
 
 def fixed_of(scene: Scene, frags: fragments.Fragments | None = None) -> Fixed:

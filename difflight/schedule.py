@@ -1,36 +1,34 @@
-"""Host-side scheduling: the depth test's jobs, their grouping and padding, what to compile ahead.
+"""Host-side scheduling: the depth test's jobs, their grouping and padding, what is remembered.
 
 The coverage stage's work is listed here, on the host, from the set-up's band counts: every
-band of every primitive (`_band_list`), each band's covered samples cut into jobs of at most
+band of every primitive (`band_list`), each band's covered samples cut into jobs of at most
 `SINGLE` (`_jobs`), the jobs grouped by their number of samples rounded up to an area class
 (`AREAS`, or `AREAS_ONCE` for a rasterization made once), and each group laid out in steps of
-at most `_CHUNK` samples (`_grids`) for one compiled `fragments._cover`. Every count is padded
-to one of few sizes (`_shape_count`, `_pow2`), so that a turning mesh reuses the compiled
-programs. A first rasterization of new shapes compiles its stages ahead on `xla.ahead`'s
-worker (`_compile_ahead`), and small scenes set up before the clip codes come back
-(`SPECULATE`); what this process remembers for both is `CACHE`. No GL rule is decided here:
-the depth test resolves by a scatter-min, so the fragments do not depend on the grouping, only
-the speed does.
+at most `_CHUNK` samples (`job_grids`) for one compiled `fragments.cover_bands`. Every count is
+padded to one of few sizes (`shape_count`, `pow2_at_least`), so that a turning mesh reuses the
+compiled programs. What this process remembers between rasterizations is `CACHE`: the shapes
+whose stages `raster.rasterize` has compiled ahead (`RasterCache.first_time`), and whether
+small scenes set up before the clip codes come back (`SPECULATE`, `RasterCache.speculates`).
+No GL rule is decided here: the depth test resolves by a scatter-min, so the fragments do not
+depend on the grouping, only the speed does.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .clipping import _tri_codes
-from .fragments import _SPAN_BITS, _empty, _resolve
-from .triangles import BAND, _prepare, _setup
-from .xla import ahead, release_near_map_limit
+from .triangles import BAND
+from .xla import release_near_map_limit
 
 _CHUNK = 1 << 20  # samples evaluated at once by one kernel step
 
 
-def _pow2(n: int) -> int:
+def pow2_at_least(n: int) -> int:
     """The least power of two >= ``n``, for n >= 1."""
     return 1 << max(0, int(n - 1).bit_length())
 
 
-def _pad(ids: np.ndarray, n: int) -> np.ndarray:
+def pad_ids(ids: np.ndarray, n: int) -> np.ndarray:
     """``ids`` as int32, padded with -1 (no primitive, no band) to length ``n``."""
     out = np.full(n, -1, np.int32)
     out[: len(ids)] = ids
@@ -43,7 +41,7 @@ def _pad(ids: np.ndarray, n: int) -> np.ndarray:
 SINGLE = 128  # the most samples of one job
 
 
-def _shape_count(n: int, least: int = 1) -> int:
+def shape_count(n: int, least: int = 1) -> int:
     """``n`` rounded up to a size m 2^k with m in 4..8 (at most 25% padding, few distinct shapes,
     so few compiled programs), at least ``least``."""
     k = max(0, n.bit_length() - 3)
@@ -70,9 +68,9 @@ _TABLES = {False: (AREAS, _CLASS), True: (AREAS_ONCE, _CLASS_ONCE)}  # by `raste
 _PAD_K0 = np.float32(1 << 24)  # a padding job's first sample: beyond every band's count
 
 
-def _band_list(nbands: np.ndarray):
+def band_list(nbands: np.ndarray):
     """(prim (Nb,), first row offset (Nb,)) int32 for every band of every primitive, padded
-    with prim -1 (`fragments._bands` gives padding no samples, so no jobs).
+    with prim -1 (`fragments.band_spans` gives padding no samples, so no jobs).
 
     Band k of every primitive that has one, for k = 0, 1, ...: each pass keeps the primitives
     with more bands, so the work is the number of bands (np.repeat costs several times more).
@@ -86,8 +84,8 @@ def _band_list(nbands: np.ndarray):
         k += 1
         live = live[nbands[live] > k]
     prim, first = (np.concatenate(v) if v else np.zeros(0, np.int32) for v in (prims, firsts))
-    n = _shape_count(len(prim), 16)
-    return _pad(prim, n), np.pad(first, (0, n - len(prim))).astype(np.int32)
+    n = shape_count(len(prim), 16)
+    return pad_ids(prim, n), np.pad(first, (0, n - len(prim))).astype(np.int32)
 
 
 def _jobs(count: np.ndarray, once: bool = False):
@@ -124,25 +122,15 @@ def _jobs(count: np.ndarray, once: bool = False):
     ]
 
 
-def _counts(packed) -> np.ndarray:
-    """(Nb,) each band's number of samples, on the host, from `fragments._bands`' packed spans
-    (read back anyway): on the device the sum would be a loop of its own that recomputes every
-    span."""
-    rows = np.asarray(packed) & ((1 << _SPAN_BITS) - 1)
-    count = rows[:, 0].copy()
-    for r in range(1, BAND):  # column adds: numpy's sum along a short axis costs several times more
-        count += rows[:, r]
-    return count
-
-
-def _grids(count: np.ndarray, once: bool = False):
+def job_grids(count: np.ndarray, once: bool = False):
     """Yield (area, band ids (nchunks, n) int32, first samples (nchunks, n) float32) per group
-    of `_jobs`, as `fragments._cover` takes them: steps of at most `_CHUNK` samples, padded
+    of `_jobs` of the bands' sample counts ``count`` (`fragments.band_counts`), as
+    `fragments.cover_bands` takes them: steps of at most `_CHUNK` samples, padded
     with band -1 from sample `_PAD_K0` (no samples)."""
     for area, ids, k0 in _jobs(count, once):
         nchunks = -(-len(ids) * area // _CHUNK)  # steps of at most _CHUNK samples
-        n = _shape_count(-(-len(ids) // nchunks))
-        grid = _pad(ids, n * nchunks).reshape(nchunks, n)
+        n = shape_count(-(-len(ids) // nchunks))
+        grid = pad_ids(ids, n * nchunks).reshape(nchunks, n)
         starts = np.full(n * nchunks, _PAD_K0, np.float32)
         starts[: len(ids)] = k0
         yield area, grid, starts.reshape(nchunks, n)
@@ -160,9 +148,9 @@ _KEEP = 64  # the most shapes `CACHE` remembers of each kind before it forgets t
 class RasterCache:
     """What the rasterizer remembers between calls in this process; `clear` forgets it.
 
-    seen: the shapes (vertices, triangles, width, height) whose stages `_compile_ahead` has
-    compiled. clipped: (triangles, width, height) -> whether the last rasterization of such
-    shapes clipped or culled a triangle (`speculates`).
+    seen: the shapes (vertices, triangles, width, height) whose stages `raster.rasterize` has
+    compiled ahead (`first_time`). clipped: (triangles, width, height) -> whether the last
+    rasterization of such shapes clipped or culled a triangle (`speculates`, `note_clipped`).
     """
 
     def __init__(self):
@@ -173,39 +161,26 @@ class RasterCache:
         self.seen.clear()
         self.clipped.clear()
 
+    def first_time(self, key: tuple) -> bool:
+        """Whether the shapes ``key`` are new (not seen, or forgotten); remembers them. Past
+        `_KEEP` shapes, or where JAX's compiled programs were just dropped
+        (`xla.release_near_map_limit`), it forgets them all first: their stages compile ahead again."""
+        if key in self.seen:
+            return False
+        if len(self.seen) > _KEEP or release_near_map_limit():
+            self.seen.clear()
+        self.seen.add(key)
+        return True
+
+    def speculates(self, ntri: int, width: int, height: int) -> bool:
+        """Whether to set up ``ntri`` triangles at ``width x height`` before the clip codes are read."""
+        return ntri <= SPECULATE and not self.clipped.get((ntri, width, height), False)
+
+    def note_clipped(self, ntri: int, width: int, height: int, clipped: bool) -> None:
+        """Remember whether this rasterization clipped or culled a triangle, for `speculates`."""
+        if len(self.clipped) > _KEEP:
+            self.clipped.clear()
+        self.clipped[(ntri, width, height)] = clipped
+
 
 CACHE = RasterCache()
-
-
-def speculates(ntri: int, width: int, height: int) -> bool:
-    """Whether to set up ``ntri`` triangles at ``width x height`` before the clip codes are read."""
-    return ntri <= SPECULATE and not CACHE.clipped.get((ntri, width, height), False)
-
-
-def note_clipped(ntri: int, width: int, height: int, clipped: bool) -> None:
-    """Remember whether this rasterization clipped or culled a triangle, for `speculates`."""
-    if len(CACHE.clipped) > _KEEP:
-        CACHE.clipped.clear()
-    CACHE.clipped[(ntri, width, height)] = clipped
-
-
-def _compile_ahead(clip, faces, width: int, height: int, speculate: bool) -> None:
-    """On the first rasterization of these shapes: the stages whose shapes the input fixes (the
-    clip codes, the speculative set-up, the cleared buffer, the resolve) are traced here and
-    compiled on `xla.ahead`'s worker, each while the next one traces. Nothing on later ones:
-    looking the traced stages up again would cost time on every call."""
-    key = (len(clip), len(faces), width, height)
-    if key in CACHE.seen:
-        return
-    if len(CACHE.seen) > _KEEP or release_near_map_limit():  # dropped programs: compile them ahead again
-        CACHE.seen.clear()
-    CACHE.seen.add(key)
-    none, ntri = np.zeros(0, np.int32), len(faces)
-    pending = [ahead(_tri_codes, clip, faces)[1]]
-    if speculate:
-        (_, corners, _), compiled = ahead(_prepare, clip, faces, None, none, none, width=width, height=height)
-        pending += [compiled, ahead(_setup, corners, width=width, height=height)[1]]
-    buf, compiled = ahead(_empty, width * height)
-    pending += [compiled, ahead(_resolve, buf, np.zeros(ntri, np.int32), width=width, height=height, ntri=ntri)[1]]
-    for compiled in pending:
-        compiled.result()

@@ -8,7 +8,7 @@ round to nearest even, as llvmpipe's ``subpixel_snap``); pixel (i, j) is sampled
 centre, fixed-point ``(256 i + 128, 256 j + 128)``. Triangles of either winding are drawn (no
 culling); a clockwise one is reordered counter-clockwise for coverage, so an edge shared by two
 triangles is always evaluated from the same two endpoints, and its edge functions are exact
-integers in float64 with the tie rule (`TIE_RULE`) folded in as a bias (`_edge_table`). Depth
+integers in float64 with the tie rule (`TIE_RULE`) folded in as a bias (`edge_table`). Depth
 and varyings use llvmpipe's planes in its own vertex order (`plane_coefficients`,
 `plane_eval`). Named ``triangles``: it turns clip-space triangles into the primitives the
 coverage stage (`difflight.fragments`) draws.
@@ -21,7 +21,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .clipping import _FAN, SUB_TRIS, ClipRecipe, _no_clip, clip_triangles
+from .clipping import FAN, SUB_TRIS, ClipRecipe, clip_triangles, no_clip
 from .fp32 import fma, fmuladd, mul
 from .xla import jit
 
@@ -42,7 +42,7 @@ TIE_RULE = "bottom-left"
 
 # A band is up to BAND consecutive rows of one primitive's box, and its samples are exactly
 # the covered pixels of those rows, row after row: each row's span of covered pixels follows
-# from the exact edge functions (`fragments._bands`), so no sample outside the triangle is
+# from the exact edge functions (`fragments.band_spans`), so no sample outside the triangle is
 # tested. Set-up counts each primitive's bands (`Prims.nbands`).
 BAND = 4
 
@@ -66,7 +66,7 @@ class Prims(NamedTuple):
     perm: jax.Array  # (P, 3) int32 setup corner -> prim corner
     zplane: jax.Array  # (P, 3) float32 the depth plane (z0, dzdx, dzdy) as llvmpipe sets it up
     bbox: jax.Array  # (P, 4) int32 sample box i0, i1, j0, j1 (inclusive)
-    snapped: jax.Array  # (P, 6) float32 the corners X0 X1 X2 Y0 Y1 Y2 in 1/256 pixel, counter-clockwise (`_edge_table`)
+    snapped: jax.Array  # (P, 6) float32 the corners X0 X1 X2 Y0 Y1 Y2 in 1/256 pixel, counter-clockwise (`edge_table`)
     nbands: jax.Array  # (P,) int32 its number of bands of `BAND` rows (0 if not drawn)
     valid: jax.Array  # (P,) bool
 
@@ -116,7 +116,7 @@ def _corners(w, win, valid) -> _Corners:
 
 
 @jit(static_argnames=("width", "height"), quick=True)
-def _setup(c: _Corners, *, width, height):
+def setup_prims(c: _Corners, *, width, height):
     """`_Corners` -> `Prims`. The box is exact in float32: the snapped corners are integers
     below 2^24, and dividing by 256 is exact."""
     X, Y = c.snapped[:, 0:3], c.snapped[:, 3:6]
@@ -155,7 +155,7 @@ def _setup_all(clip, faces, direct, cl_pos, recipe: ClipRecipe, *, width, height
 
 
 @jit(static_argnames=("width", "height"), quick=True)
-def _prepare(clip, faces, direct, cl_ids, cl_mask, *, width, height):
+def prepare_corners(clip, faces, direct, cl_ids, cl_mask, *, width, height):
     """Clip what needs clipping, set up every primitive, and give each its draw order.
 
     ``direct`` (T,) bool: the triangles drawn unclipped; None: all of them (nothing to clip).
@@ -167,11 +167,11 @@ def _prepare(clip, faces, direct, cl_ids, cl_mask, *, width, height):
         recipe, cl_pos = clip_triangles(clip[faces[jnp.maximum(cl_ids, 0)]], cl_mask)
         recipe = recipe._replace(valid=recipe.valid & (cl_ids >= 0)[:, None])
     else:  # nothing to clip (the usual case): no clipper to trace and compile
-        recipe, cl_pos = _no_clip(clip.dtype)
+        recipe, cl_pos = no_clip(clip.dtype)
     corners = _setup_all(clip, faces, direct, cl_pos, recipe, width=width, height=height)
-    # draw order: triangle t's fan triangle j has order 8 t + j
-    tri_of = jnp.concatenate([jnp.arange(ntri), jnp.repeat(jnp.maximum(cl_ids, 0), _FAN)])
-    sub_of = jnp.concatenate([jnp.zeros(ntri, jnp.int32), jnp.tile(jnp.arange(_FAN, dtype=jnp.int32), cl_ids.shape[0])])
+    # draw order: triangle t's fan triangle j has order SUB_TRIS t + j
+    tri_of = jnp.concatenate([jnp.arange(ntri), jnp.repeat(jnp.maximum(cl_ids, 0), FAN)])
+    sub_of = jnp.concatenate([jnp.zeros(ntri, jnp.int32), jnp.tile(jnp.arange(FAN, dtype=jnp.int32), cl_ids.shape[0])])
     order = tri_of.astype(jnp.int64) * SUB_TRIS + sub_of
     return recipe, corners, order
 
@@ -234,7 +234,7 @@ def _tie_bias(X, Y):
     return out
 
 
-def _edge_table(X, Y):
+def edge_table(X, Y):
     """(P, 9) float64 from the snapped corners (P, 3) float64: per edge (v1->v2, v2->v0, v0->v1),
     its edge function plus tie bias at the sample of pixel (0, 0), and its steps per pixel in i
     and in j.

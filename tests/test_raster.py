@@ -267,7 +267,7 @@ def test_random_triangles_match_model(pts, centres):
 @example([(250, 246), (229, 38), (10, 123)], [(0, 0)] * 3, True)  # a quotient that XLA's reciprocal rounds wrong
 def test_large_triangles_match_model(px, jitter, centres):
     """Triangles across a 256x256 frame, vertices on sample centres (edges through hundreds of
-    them: each row's span bound is then an exact integer quotient, the case `_bands` must put
+    them: each row's span bound is then an exact integer quotient, the case `band_spans` must put
     right) or anywhere on the 1/256 grid; rows longer than a job of `SINGLE` samples."""
     W = H = 256
     pts = [
@@ -922,7 +922,7 @@ def test_nothing_to_clip_gives_the_clippers_empty_outputs():
         want = jax.eval_shape(
             clipping.clip_triangles, jax.ShapeDtypeStruct((0, 3, 4), np.float32), jax.ShapeDtypeStruct((0,), np.int32)
         )
-        got = clipping._no_clip(np.float32)
+        got = clipping.no_clip(np.float32)
     assert jax.tree.structure(got) == jax.tree.structure(want)
     for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
         assert (g.shape, g.dtype) == (w.shape, w.dtype)
