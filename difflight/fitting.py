@@ -413,7 +413,8 @@ def fit(
         its values of the fitted ones are the initial values.
     target: (H, W, 3) uint8, uint16 or float image in [0, 1] at the scene's size, top row first,
         or (H, W) grey, or a PNG path; an RGBA one (H, W, 4) uses alpha > 0 as the mask.
-    fit: names among `difflight.FITTABLE` that the scene's model and light read (`used_parameters`).
+    fit: names among `difflight.FITTABLE` that the scene's model and light read
+        (`difflight.parameters.used_parameters`).
     solver: ``"lm"`` (Levenberg-Marquardt, the default), ``"gauss-newton"``, ``"dogleg"`` or
         ``"bfgs"``, or a configured optimistix instance: an ``optx.AbstractLeastSquaresSolver``
         (``optx.LevenbergMarquardt(rtol=..., atol=...)``, ...) or an ``optx.AbstractMinimiser``

@@ -15,7 +15,7 @@ import pytest
 
 import difflight as dl
 from difflight import fitting as F
-from difflight import fp32, pipeline
+from difflight import fp32, parameters, pipeline
 
 SPHERE = dl.builtin("sphere")
 LIGHTS = {"directional": dl.Light(kind="directional"), "point": dl.Light(kind="point", position=(2.5, 2.0, 3.0))}
@@ -56,7 +56,7 @@ def test_gradient_matches_central_differences(model, interp, light):
             "toon_levels": jnp.array([0.9, 0.6, 0.3, 0.1]),
         },
     )
-    names = sorted(F.used_parameters(scene))
+    names = sorted(parameters.used_parameters(scene))
     p = {**p0, "shininess": jnp.float32(18.0), "k": jnp.float32(0.55), "ambient": jnp.array([0.05, 0.08, 0.02])}
 
     def loss(q):

@@ -50,6 +50,9 @@ def test_matrix_meets_the_thresholds(gl):
     failed = [(c.name, m, f) for c, m, f in rows if f]
     assert not failed, f"driver {gl.driver()}: {len(failed)} scenes miss a threshold, e.g. {failed[:3]}"
     assert summary["mask_zero_ok"], summary
+    if "llvmpipe" in gl.driver():  # the driver difflight follows: every byte of every scene
+        assert summary["min_exact_frac"] == 1.0 and summary["max_lsb_non_toon"] == 0, summary
+        assert summary["max_mask_frac"] == 0.0 and summary["max_toon_over1"] == 0.0, summary
     print(f"\nparity matrix on {gl.driver()}: {summary}")
 
 
