@@ -42,7 +42,7 @@ def test_presets_match_the_driver_exactly(gl, name, interp):
         assert m.mask_mismatch == 0 and m.max_lsb == 0, (gl.driver(), model, m)
 
 
-def test_matrix_meets_the_thresholds(gl):
+def test_matrix_is_exact_on_llvmpipe_and_meets_the_thresholds(gl):
     cases = parity.matrix()
     assert len(cases) == 5 * 3 * 2 * 3 * len(parity.CAMERAS)
     assert {c.scene.size for c in cases} == set(parity.SIZES)
