@@ -44,11 +44,14 @@ def available_bytes() -> int:
     return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
 
 
-def check_memory(ntri: int, width: int, height: int) -> None:
-    """Refuse up front, with `InputError`, what would not fit in the memory at hand."""
+def check_memory(ntri: int, width: int, height: int, what: str = "scene") -> None:
+    """Refuse up front, with `InputError`, what would not fit in the memory at hand: rendering
+    ``ntri`` triangles at ``width x height`` (a ``what`` of ``"scene"``), or, with a size of 0,
+    building a mesh of them (``what`` names it: ``"built-in sphere, stacks = 8, slices = 16"``)."""
     need, have = estimate_bytes(ntri, width, height), available_bytes()
     if need > have:
+        kind, at = ("a scene", f" at {width}x{height}") if width * height else ("a mesh", "")
         raise InputError(
-            f"scene: expected a scene that fits in memory: {ntri} triangles at {width}x{height} need about "
+            f"{what}: expected {kind} that fits in memory: {ntri} triangles{at} need about "
             f"{need / 2**30:.1f} GiB, {have / 2**30:.1f} GiB available"
         )

@@ -204,25 +204,14 @@ def load_mesh(path: str | os.PathLike) -> Mesh:
     return make_mesh(np.concatenate(verts), np.concatenate(faces), normals, name=os.path.basename(path))
 
 
-def _check_memory(what: str, ntri: int) -> None:
-    """Refuse up front, with `InputError`, a built-in mesh whose triangles alone would not fit in
-    the memory at hand: the rasterizer's estimate for them (its image-size share left out), which
-    also covers building the mesh."""
-    need, have = memory.estimate_bytes(ntri, 0, 0), memory.available_bytes()
-    if need > have:
-        raise InputError(
-            f"{what}: expected a mesh that fits in memory: {ntri} triangles need about "
-            f"{need / 2**30:.1f} GiB, {have / 2**30:.1f} GiB available"
-        )
-
-
 def sphere(stacks: int = 32, slices: int = 64, radius: float = 1.0) -> Mesh:
     """UV sphere, welded at the seam and the poles: 2 * slices * (stacks - 1) triangles.
 
     Faces in this order: per slice j the top cap's and the bottom cap's triangle, then per stack
     ring i and slice j the quad's two triangles.
     """
-    _check_memory(f"built-in sphere, stacks = {stacks}, slices = {slices}", 2 * slices * (stacks - 1))
+    what = f"built-in sphere, stacks = {stacks}, slices = {slices}"
+    memory.check_memory(2 * slices * (stacks - 1), 0, 0, what=what)
     theta = np.pi * np.arange(1, stacks) / stacks
     phi = 2 * np.pi * np.arange(slices) / slices
     t, p = np.meshgrid(theta, phi, indexing="ij")
@@ -250,7 +239,7 @@ def torus(major: int = 48, minor: int = 24, R: float = 0.7, r: float = 0.3) -> M
 
     Faces in this order: per major step i and minor step j the quad's two triangles.
     """
-    _check_memory(f"built-in torus, major = {major}, minor = {minor}", 2 * major * minor)
+    memory.check_memory(2 * major * minor, 0, 0, what=f"built-in torus, major = {major}, minor = {minor}")
     u = 2 * np.pi * np.arange(major) / major
     v = 2 * np.pi * np.arange(minor) / minor
     uu, vv = np.meshgrid(u, v, indexing="ij")
