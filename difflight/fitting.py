@@ -28,7 +28,7 @@ import optimistix as optx
 
 from .errors import InputError
 from .image import read_png
-from .parameters import BOUNDS, check_fit_names, from_unconstrained, to_unconstrained
+from .parameters import BOUNDS, check_fit_names, from_unconstrained, spread_start, to_unconstrained
 from .pipeline import Fixed, fixed_ahead, params_of, shade
 from .scene import Scene, ShadingConfig
 from .xla import ahead, jit
@@ -381,19 +381,6 @@ def target_to_device(target: np.ndarray, mask: np.ndarray) -> tuple[jax.Array, j
     return jax.device_put(np.ascontiguousarray(target)), jax.device_put(mask.astype(np.float32))
 
 
-def _spread(name, x0, rng):
-    kind = BOUNDS[name]
-    shape = np.shape(x0)
-    if kind == "unit":
-        return rng.uniform(0.05, 0.95, shape).astype(np.float32)
-    if kind == "positive":
-        return np.float32(np.exp(rng.uniform(np.log(1.0), np.log(200.0))))
-    if kind == "direction":
-        v = rng.normal(size=3)
-        return (v / np.linalg.norm(v)).astype(np.float32)
-    return (np.asarray(x0) + rng.normal(scale=max(1.0, float(np.linalg.norm(x0))) * 0.5, size=shape)).astype(np.float32)
-
-
 def fit(
     scene: Scene,
     target,
@@ -440,7 +427,7 @@ def fit(
     tj, mj = target_to_device(tf, m)
     rng = np.random.default_rng(seed)
     inits = [{n: np.asarray(base[n], np.float32) for n in names}]
-    inits += [{n: _spread(n, base[n], rng) for n in names} for _ in range(starts - 1)]
+    inits += [{n: spread_start(n, base[n], rng) for n in names} for _ in range(starts - 1)]
     # the solve is traced while the per-pixel geometry compiles
     fixed_info, fixed_now = fixed_ahead(scene)
     problem = Problem(scene.shading, names, solver, max_steps, fixed_info, base, tj, mj)

@@ -156,7 +156,24 @@ def from_unconstrained(name: str, u):
     return u
 
 
+def spread_start(name: str, x0, rng: np.random.Generator) -> np.ndarray:
+    """A random start for a multi-start fit of ``name``, spread over its bound: a colour-like
+    value uniform in (0.05, 0.95), a positive one log-uniform in (1, 200), a direction uniform on
+    the sphere, a free one about ``x0`` (its current value) by half its size."""
+    kind = BY_NAME[name].bound
+    shape = np.shape(x0)
+    if kind == "unit":
+        return rng.uniform(0.05, 0.95, shape).astype(np.float32)
+    if kind == "positive":
+        return np.float32(np.exp(rng.uniform(np.log(1.0), np.log(200.0))))
+    if kind == "direction":
+        v = rng.normal(size=3)
+        return (v / np.linalg.norm(v)).astype(np.float32)
+    return (np.asarray(x0) + rng.normal(scale=max(1.0, float(np.linalg.norm(x0))) * 0.5, size=shape)).astype(np.float32)
+
+
 __all__ = [
+    "spread_start",
     "BOUNDS",
     "BOUND_KINDS",
     "FITTABLE",

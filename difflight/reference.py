@@ -51,6 +51,15 @@ def _program(model: str, interp: str, light: str):
     return context().program(vertex_shader=vs, fragment_shader=fs)
 
 
+def _release_all(objects: list) -> None:
+    """Release each GL object in turn; one that fails still lets the rest go, then its error."""
+    if objects:
+        try:
+            objects[0].release()
+        finally:
+            _release_all(objects[1:])
+
+
 class Draw:
     """A scene made ready to draw repeatedly, as an application draws: the vertex and index
     buffers, the vertex array and the framebuffer are made once; each call sets the uniforms,
@@ -104,8 +113,7 @@ class Draw:
     def release(self) -> None:
         """Release the draw's GL objects (again: nothing happens)."""
         objects, self._objects = self._objects, None
-        for obj in reversed(objects or ()):
-            obj.release()
+        _release_all(list(reversed(objects or ())))
 
     def __enter__(self) -> Draw:
         return self
