@@ -27,6 +27,7 @@ import numpy as np
 import optimistix as optx
 
 from .errors import InputError
+from .geometry_fit import fit_geometry, fitted_scene, moves_geometry
 from .image import read_png
 from .parameters import BOUNDS, check_fit_names, from_unconstrained, spread_start, to_unconstrained
 from .pipeline import Fixed, fixed_ahead, params_of, shade
@@ -302,6 +303,8 @@ class FitResult:
     shapes). loss: mean squared error per masked channel, in [0, 1] units. steps: solver steps
     (of the best start). success and message: optimistix's verdict. seconds: wall time.
     image: the fitted render, (H, W, 3) float32, top row first. starts: how many starts ran.
+    scene: the fitted scene, every fitted value in place (``difflight.render(res.scene)`` is
+    ``image``; `difflight.save_scene` writes it).
     """
 
     params: dict
@@ -314,6 +317,7 @@ class FitResult:
     seconds: float
     image: np.ndarray
     starts: int = 1
+    scene: Scene | None = None
 
     def to_json(self) -> dict:
         """The result as JSON-ready values (what ``difflight fit --json`` writes), without the image."""
@@ -393,6 +397,9 @@ def fit(
     atol: float = 1e-6,
     seed: int = 0,
     progress: bool = True,
+    silhouette=None,
+    silhouette_weight: float = 1.0,
+    smoothness: float = 1.0,
 ) -> FitResult:
     """Fit material and light parameters of ``scene`` to ``target``.
 
@@ -414,6 +421,11 @@ def fit(
         an instance, which has its own.
     seed: the random seed of the spread starts.
     progress: a progress bar over the starts (when ``starts > 1``).
+    silhouette, silhouette_weight, smoothness: for a fit that moves geometry (``translate``,
+        ``rotate``, ``scale``, ``pose``, ``camera_eye``, ``camera_target``, ``fovy``,
+        ``vertices``; `difflight.geometry_fit.fit_geometry`): the coverage to fit (an (H, W)
+        image or PNG path; None: an RGBA target's alpha), its weight, and the weight of a vertex
+        fit's Laplacian term. ``target`` may then be None (a fit from the silhouette alone).
 
     Raises `InputError` for a bad target, mask, name, solver or ``starts``.
     """
@@ -421,6 +433,12 @@ def fit(
     solver = solver_of(solver, rtol, atol)
     if not (isinstance(starts, int) and starts >= 1):
         raise InputError(f"starts: expected an integer >= 1, got {starts!r}")
+    if isinstance(fit, str):
+        fit = [fit]
+    if moves_geometry(fit):
+        if solver.minimiser:
+            raise InputError(f"solver: a fit that moves geometry expects a least-squares solver, got {solver.optx!r}")
+        return fit_geometry(scene, target, fit, solver, mask, silhouette, silhouette_weight, smoothness, max_steps)
     names = check_fit_names(scene, fit)
     tf, m = target_and_mask(scene, target, mask)
     base = params_of(scene)
@@ -462,6 +480,7 @@ def fit(
         seconds=time.perf_counter() - t0,
         image=image,
         starts=starts,
+        scene=fitted_scene(scene, params),
     )
 
 

@@ -1,0 +1,243 @@
+"""The continuous image a geometry solve fits: a function of the vertex positions whose value
+and derivative agree, with the GL rasterization deciding only what each pixel shows.
+
+An exact image is piecewise constant in the geometry: a sub-pixel move changes no byte. A
+solver that compares the decrease it predicts with the decrease it gets (Levenberg-Marquardt)
+needs a residual that moves as its Jacobian says; this module makes that residual
+(docs/geometry.md):
+
+* **Which triangle** covers each pixel is the GL rasterization at the current geometry
+  (`visible_triangles`, the exact rasterizer on the host, piecewise constant, not
+  differentiated).
+* **What it shows** is differentiable in the vertices: perspective-correct barycentrics from
+  the 2D homogeneous edge functions ``a_k = (c_k+1 x c_k+2) . (X, Y, 1)`` of the clip-space
+  corners ``c = (x, y, w)`` (valid for corners behind the eye, finite for degenerate and
+  edge-on triangles), the interpolated eye-space position and normal, and the reflection model.
+* **Visibility**: where two neighbouring pixels show different surfaces (a silhouette against
+  the background, or a part of the mesh in front of another; not two triangles that share a
+  vertex), the front surface's edge crosses the segment between the pixel centres at ``t`` in
+  [0, 1]; the nearer pixel takes ``max(0, 1/2 - t)`` of the other's colour (a box filter of one
+  pixel across the edge), counted along the axis the edge is more perpendicular to. A pixel's
+  value then changes continuously as an edge crosses its centre, and the edge's position, a
+  smooth function of its vertices, carries the gradient.
+
+The image a user reads is never this one: `difflight.render` stays the GL-exact image.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import raster
+from .fp32 import normalize
+from .reflect import REFLECTION, light_vector
+
+
+def _host(clip, faces, width, height):
+    return np.asarray(raster.rasterize(np.asarray(clip), np.asarray(faces), int(width), int(height)).tri)
+
+
+def visible_triangles(clip, faces, width: int, height: int):
+    """(H, W) int32, GL row order: the triangle the GL rasterization shows at each pixel of the
+    clip-space positions ``clip`` (V, 4), -1 for the background; in a traced computation, a
+    host callback to `difflight.raster.rasterize` (not differentiated)."""
+    clip = jax.lax.stop_gradient(clip)
+    out = jax.ShapeDtypeStruct((height, width), jnp.int32)
+    return jax.pure_callback(lambda c, f: _host(c, f, width, height), out, clip, faces, vmap_method="sequential")
+
+
+def edge_functions(clip, faces):
+    """(F, 3, 3): row k of triangle f is ``c_k+1 x c_k+2`` for its clip-space corners ``c = (x, y,
+    w)``, so that ``a_k = row_k . (X, Y, 1)`` at NDC point (X, Y) is the k-th unnormalized
+    perspective-correct barycentric (zero on the edge opposite corner k)."""
+    c = clip[faces][..., jnp.array([0, 1, 3])]
+    return jnp.cross(jnp.roll(c, -1, axis=1), jnp.roll(c, -2, axis=1))
+
+
+def _ndc(width: int, height: int):
+    """The pixel centres in NDC, (H, W) each, GL row order."""
+    x = (2.0 * (jnp.arange(width, dtype=jnp.float32) + 0.5) / width) - 1.0
+    y = (2.0 * (jnp.arange(height, dtype=jnp.float32) + 0.5) / height) - 1.0
+    return jnp.broadcast_to(x[None, :], (height, width)), jnp.broadcast_to(y[:, None], (height, width))
+
+
+def _eval(e, X, Y):
+    """``a = e . (X, Y, 1)``: e (..., 3, 3), X, Y (...) -> (..., 3)."""
+    return e[..., 0] * X[..., None] + e[..., 1] * Y[..., None] + e[..., 2]
+
+
+def _safe_div(a, b):
+    ok = b != 0
+    return jnp.where(ok, a / jnp.where(ok, b, 1.0), 0.0)
+
+
+def surface_colors(config, faces, ids, e, eye_pos, eye_nrm, light_matrix, params, background):
+    """(H, W, 3) the colour of each pixel's triangle at its centre (clamped to [0, 1]), the
+    background where none; GL row order."""
+    model, interp, light = config
+    h, w = ids.shape
+    X, Y = _ndc(w, h)
+    t = jnp.maximum(ids, 0)
+    a = _eval(e[t], X, Y)
+    lam = _safe_div(a, jnp.sum(a, axis=-1, keepdims=True))  # perspective-correct barycentrics
+    # a pixel the GL rasterization gives a triangle whose continuous edge it lies just outside
+    # takes the nearest point of it: its colour goes on continuously to the neighbour's
+    lam = jnp.maximum(lam, 0.0)
+    lam = _safe_div(lam, jnp.sum(lam, axis=-1, keepdims=True))
+    f = REFLECTION[model]
+    corner = faces[t]  # (H, W, 3)
+    pos = jnp.sum(lam[..., None] * eye_pos[corner], axis=-2)
+    if interp == "gouraud":
+        vcol = f(eye_nrm, light_vector(light, eye_pos, light_matrix, params), normalize(-eye_pos), params)
+        color = jnp.sum(lam[..., None] * vcol[corner], axis=-2)
+    else:
+        if interp == "phong":
+            n = normalize(jnp.sum(lam[..., None] * eye_nrm[corner], axis=-2))
+        else:  # flat: the face normal of the eye-space corners
+            p = eye_pos[faces]
+            fn = normalize(jnp.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))
+            n = fn[t]
+        color = f(n, light_vector(light, pos, light_matrix, params), normalize(-pos), params)
+    color = jnp.clip(color, 0.0, 1.0)
+    return jnp.where((ids >= 0)[..., None], color, background)
+
+
+def _depth(e, zc, wc, X, Y):
+    """NDC z of a triangle's plane at (X, Y): ``sum a z / sum a w`` (for the occlusion test)."""
+    a = _eval(e, X, Y)
+    return _safe_div(jnp.sum(a * zc, -1), jnp.sum(a * wc, -1))
+
+
+WALK = 64  # the most triangles a walk along one pixel pair's segment crosses (more: no edge found)
+
+
+def _walk(e, orient, adj, wf, start_tri, end_tri, Xs, Ys, Xe, Ye):
+    """From ``start_tri`` at the start point towards the end point (NDC, each (...)), across
+    shared edges while the next triangle faces the same way: the edge by which the segment
+    leaves the start's surface. orient (F,): the sign of each triangle's ``det(c0, c1, c2)``,
+    which way it faces; wf (F, 3): the triangles' corners, vertices at one position one id;
+    end_tri: what the GL rasterization shows at the end point (-1: the background).
+
+    Returns (level, tri, edge) (...) int32, not differentiated: level 2 where the segment
+    leaves the surface by a silhouette edge (no triangle across it, or one facing the other
+    way) before the end point; 1 where the segment ends in the surface although the end pixel
+    shows the background or another surface (the continuous edge lies within the rounding of
+    the GL rasterization's snapped one: the edge is the one just beyond the end); 0 where the
+    surface goes on to the end pixel's triangle, or the walk is longer than `WALK`. tri, edge:
+    the triangle and its edge (index k of `edge_functions`) at levels 1 and 2."""
+    end_safe = jnp.maximum(end_tri, 0)
+
+    def same_surface(t):  # the end pixel's triangle, or one with a vertex in common with it
+        shared = jnp.any(wf[t][..., :, None] == wf[end_safe][..., None, :], axis=(-1, -2))
+        return (end_tri >= 0) & ((t == end_tri) | shared)
+
+    def step(state):
+        i, cur, going, level, edge = state
+        et = e[cur]
+        a_s, a_e = _eval(et, Xs, Ys), _eval(et, Xe, Ye)
+        out = orient[cur][..., None] * (a_e - a_s) < 0  # the half-planes the segment leaves
+        s = jnp.where(out, a_s / jnp.where(out, a_s - a_e, 1.0), jnp.inf)
+        k = jnp.argmin(s, axis=-1).astype(jnp.int32)
+        nxt = jnp.take_along_axis(adj[cur], k[..., None], -1)[..., 0]
+        ends_here = jnp.min(s, axis=-1) >= 1.0
+        silhouette = (nxt < 0) | (orient[jnp.maximum(nxt, 0)] != orient[cur])
+        genuine = going & ~ends_here & silhouette
+        beyond = going & ends_here & ~same_surface(cur)
+        level = jnp.where(genuine, 2, jnp.where(beyond, 1, level))
+        edge = jnp.where(genuine | beyond, k, edge)
+        going = going & ~ends_here & ~silhouette
+        return i + 1, jnp.where(going, nxt, cur), going, level, edge
+
+    z = jnp.zeros(start_tri.shape, jnp.int32)
+    init = (0, start_tri, start_tri >= 0, z, z)
+    _, cur, _, level, edge = jax.lax.while_loop(lambda s: (s[0] < WALK) & jnp.any(s[2]), step, init)
+    return level, cur, edge
+
+
+def _crossing(e, tri, k, Xs, Ys, Xe, Ye):
+    """Where edge ``k`` of triangle ``tri`` crosses the segment, as a fraction of it from the
+    start point (differentiable in the corners), and the edge's line coefficients."""
+    ek = jnp.take_along_axis(e[tri], k[..., None, None], -2)[..., 0, :]
+    a_s = ek[..., 0] * Xs + ek[..., 1] * Ys + ek[..., 2]
+    a_e = ek[..., 0] * Xe + ek[..., 1] * Ye + ek[..., 2]
+    ok = a_s != a_e
+    return jnp.where(ok, a_s / jnp.where(ok, a_s - a_e, 1.0), 0.0), ek
+
+
+def _pair_blend(ids, adj, wf, cw, e, zc, rgba, axis: int):
+    """The box filter across the visibility edges between each pixel and its next neighbour
+    along ``axis`` (1: the pixel to the right, 0: the one above): (what the first of each pair
+    gains, what the second gains), each (H', W', 4)."""
+    h, w = ids.shape
+    X, Y = _ndc(w, h)
+    lo = (slice(None), slice(0, w - 1)) if axis == 1 else (slice(0, h - 1), slice(None))
+    hi = (slice(None), slice(1, w)) if axis == 1 else (slice(1, h), slice(None))
+    A, B = ids[lo], ids[hi]
+    ta, tb = jnp.maximum(A, 0), jnp.maximum(B, 0)
+    Xp, Yp, Xq, Yq = X[lo], Y[lo], X[hi], Y[hi]
+    sg = jax.lax.stop_gradient
+    es, wc = sg(e), sg(cw[..., 2])
+    orient = jnp.sign(jnp.sum(es[:, 0] * sg(cw)[:, 0], axis=-1))
+    differ = A != B
+    # the surface whose edge it is: the one the segment leaves by a silhouette; else the nearer
+    lev_a, tri_a, k_a = _walk(es, orient, adj, wf, jnp.where(differ, A, -1), B, Xp, Yp, Xq, Yq)
+    lev_b, tri_b, k_b = _walk(es, orient, adj, wf, jnp.where(differ, B, -1), A, Xq, Yq, Xp, Yp)
+    zA = _depth(es[ta], zc[ta], wc[ta], Xp, Yp) + _depth(es[ta], zc[ta], wc[ta], Xq, Yq)
+    zB = _depth(es[tb], zc[tb], wc[tb], Xp, Yp) + _depth(es[tb], zc[tb], wc[tb], Xq, Yq)
+    front_a = (lev_a > lev_b) | ((lev_a == lev_b) & (zA < zB))
+    tri, k = jnp.where(front_a, tri_a, tri_b), jnp.where(front_a, k_a, k_b)
+    Xs, Ys = jnp.where(front_a, Xp, Xq), jnp.where(front_a, Yp, Yq)
+    Xe, Ye = jnp.where(front_a, Xq, Xp), jnp.where(front_a, Yq, Yp)
+    s, ek = _crossing(e, tri, k, Xs, Ys, Xe, Ye)
+    t = jnp.clip(jnp.where(front_a, s, 1.0 - s), 0.0, 1.0)
+    # the edge's normal in pixels: counted on the axis it points along more
+    nx, ny = jnp.abs(sg(ek[..., 0])) / w, jnp.abs(sg(ek[..., 1])) / h
+    along = (nx >= ny) if axis == 1 else (ny > nx)
+    active = differ & (jnp.maximum(lev_a, lev_b) > 0) & along
+    cp, cq = rgba[lo], rgba[hi]
+    gain_p = jnp.where(active, jnp.maximum(0.5 - t, 0.0), 0.0)[..., None] * (cq - cp)
+    gain_q = jnp.where(active, jnp.maximum(t - 0.5, 0.0), 0.0)[..., None] * (cp - cq)
+    return gain_p, gain_q
+
+
+def continuous_image(config, faces, adj, wf, ids, clip, eye_pos, eye_nrm, light_matrix, params, background):
+    """The continuous image: (H, W, 3) colour and (H, W) alpha (coverage), top row first.
+
+    config: `difflight.scene.ShadingConfig`. faces (F, 3) int32; adj, wf (F, 3) int32: `adjacency`; ids (H, W) int32 the
+    GL rasterization (`visible_triangles`); clip (V, 4), eye_pos (V, 3), eye_nrm (V, 3) the
+    vertex stage's positions and unit normals; light_matrix (4, 4) world -> eye; params: the
+    material and light (`difflight.params_of`); background (3,).
+    """
+    e = edge_functions(clip, faces)
+    zc, cw = clip[faces][..., 2], clip[faces][..., jnp.array([0, 1, 3])]
+    rgb = surface_colors(config, faces, ids, e, eye_pos, eye_nrm, light_matrix, params, background)
+    rgba = jnp.concatenate([rgb, (ids >= 0).astype(rgb.dtype)[..., None]], axis=-1)
+    out = rgba
+    for axis in (1, 0):
+        gp, gq = _pair_blend(ids, adj, wf, cw, e, zc, rgba, axis)
+        pad_p = ((0, 0), (0, 1), (0, 0)) if axis == 1 else ((0, 1), (0, 0), (0, 0))
+        pad_q = ((0, 0), (1, 0), (0, 0)) if axis == 1 else ((1, 0), (0, 0), (0, 0))
+        out = out + jnp.pad(gp, pad_p) + jnp.pad(gq, pad_q)
+    out = out[::-1]
+    return out[..., :3], out[..., 3]
+
+
+def adjacency(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(F, 3) int32 twice: the triangle across edge k of each triangle (the edge opposite corner
+    k, as in `edge_functions`), -1 where none; and the triangles' corners with the vertices at
+    one position as one (a mesh's seams repeat positions)."""
+    _, weld = np.unique(np.asarray(vertices, np.float32), axis=0, return_inverse=True)
+    f = weld.reshape(-1)[np.asarray(faces, np.int64)]
+    nf = len(f)
+    a, b = np.concatenate([f[:, 1], f[:, 2], f[:, 0]]), np.concatenate([f[:, 2], f[:, 0], f[:, 1]])
+    key = np.minimum(a, b) * (int(f.max(initial=0)) + 1) + np.maximum(a, b)
+    # slot k F + t is edge k of triangle t
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    out = np.full(3 * nf, -1, np.int64)
+    same_next = ks[:-1] == ks[1:]  # consecutive slots of one edge pair up (the first two of more)
+    i = np.flatnonzero(same_next)
+    out[order[i]], out[order[i + 1]] = order[i + 1] % nf, order[i] % nf
+    return out.reshape(3, nf).T.astype(np.int32), f.astype(np.int32)

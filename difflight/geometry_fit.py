@@ -1,0 +1,466 @@
+"""Fits that move the geometry: pose, camera and vertices, with the material and light.
+
+The solver's residual is the continuous image (`difflight.continuous`): the GL rasterization at
+the current geometry decides what each pixel shows (redone at every evaluation, by a host
+callback, with no recompilation), and the image is differentiable in the vertex positions,
+silhouette and occlusion edges included, so that its Jacobian and its change agree
+(docs/geometry.md). Everything a user reads is the GL-exact render of the fitted scene:
+``res.image`` is `difflight.render` of ``res.scene``.
+
+A rotation is solved on its tangent space about the start (`difflight.geometry.rotation_exp`)
+and reported in the scene file's ``rotate_deg``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+from . import geometry as geo
+from .continuous import adjacency, continuous_image, visible_triangles
+from .errors import InputError
+from .fp32 import normalize
+from .memory import available_bytes
+from .parameters import BOUNDS, from_unconstrained, to_unconstrained
+from .pipeline import params_of
+from .scene import Scene, ShadingConfig
+
+
+class GeometryParameter(NamedTuple):
+    """One thing a geometry fit can move: name (in ``fit=``), shape, and the key and unit under
+    which `difflight.FitResult.params` reports it (the scene file's name)."""
+
+    name: str
+    shape: tuple
+    reported: str
+
+
+GEOMETRY = (
+    GeometryParameter("translate", (3,), "translate"),
+    GeometryParameter("rotate", (3,), "rotate_deg"),
+    GeometryParameter("scale", (), "scale"),
+    GeometryParameter("camera_eye", (3,), "camera_eye"),
+    GeometryParameter("camera_target", (3,), "camera_target"),
+    GeometryParameter("fovy", (), "fovy_deg"),
+    GeometryParameter("vertices", (None, 3), "vertices"),
+)
+GEOMETRY_NAMES = tuple(g.name for g in GEOMETRY)
+GROUPS = {"pose": ("translate", "rotate", "scale")}  # a name that stands for several
+_FOVY_MAX = math.pi  # fovy in (0, pi) radians, kept by a sigmoid of fovy / pi
+
+
+def expand(names) -> tuple[str, ...]:
+    """``names`` with each group (``pose``) replaced by its members, without repeats."""
+    out: list[str] = []
+    for n in names:
+        out += GROUPS.get(n, (n,))
+    return tuple(dict.fromkeys(out))
+
+
+def moves_geometry(names) -> bool:
+    """Whether a fit of ``names`` moves any geometry (pose, camera or vertices)."""
+    return any(n in GEOMETRY_NAMES for n in expand(names))
+
+
+class GeometryProblem(eqx.Module):
+    """One geometry fit: static fields (what a compiled solve is cached by) and arrays."""
+
+    config: ShadingConfig = eqx.field(static=True)
+    names: tuple[str, ...] = eqx.field(static=True)  # geometry names, then material and light
+    solver: object = eqx.field(static=True)  # a `difflight.fitting.Solver`
+    max_steps: int = eqx.field(static=True)
+    size: tuple[int, int] = eqx.field(static=True)
+    clip_range: tuple[float, float] = eqx.field(static=True)  # near, far
+    vertices: jax.Array
+    normals: jax.Array
+    faces: jax.Array
+    adj: jax.Array
+    wf: jax.Array
+    start: dict  # translate, rotation (3, 3), scale, eye, target, up, fovy: the scene's
+    base: dict  # the material and light, as `difflight.params_of`
+    background: jax.Array
+    target: jax.Array  # (H, W, 3)
+    mask: jax.Array  # (H, W) the colour term's pixels
+    silhouette: jax.Array  # (H, W) the target's coverage in [0, 1]
+    weights: jax.Array  # (3,) colour, silhouette, smoothness
+    laplacian: jax.Array  # (V, V), or (0, 0) without a vertex fit
+
+
+def _geometry(problem: GeometryProblem, theta: dict):
+    """The vertex stage at the natural values ``theta``: clip positions, eye-space positions and
+    unit normals, the view matrix (the light's), and the vertex offsets (zeros if not fitted)."""
+    st = problem.start
+    rot = geo.rotation_exp(theta["rotate"]) @ st["rotation"] if "rotate" in theta else st["rotation"]
+    model = geo.model_matrix(theta.get("translate", st["translate"]), rot, theta.get("scale", st["scale"]))
+    view = geo.look_at(theta.get("camera_eye", st["eye"]), theta.get("camera_target", st["target"]), st["up"])
+    w, h = problem.size
+    near, far = problem.clip_range
+    proj = geo.perspective(theta.get("fovy", st["fovy"]), w / h, near, far)
+    offsets = theta.get("vertices", jnp.zeros_like(problem.vertices))
+    v = problem.vertices + offsets
+    mv = view @ model
+    eye = v @ mv[:3, :3].T + mv[:3, 3]
+    clip = jnp.concatenate([eye, jnp.ones_like(eye[:, :1])], axis=1) @ proj.T
+    if "vertices" in theta:  # the lecture's normals of the moved vertices
+        f = problem.faces
+        p = v[f]
+        fn = jnp.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+        n_obj = jnp.zeros_like(v).at[f.reshape(-1)].add(jnp.repeat(fn, 3, axis=0))
+    else:
+        n_obj = problem.normals
+    nrm = normalize(n_obj @ jnp.linalg.inv(mv[:3, :3]))  # (M^-T n) as rows
+    return clip, eye, nrm, view, offsets
+
+
+def images(problem: GeometryProblem, theta: dict):
+    """The continuous image at the natural values ``theta``: (colour (H, W, 3), alpha (H, W))."""
+    clip, eye, nrm, view, _ = _geometry(problem, theta)
+    w, h = problem.size
+    ids = visible_triangles(clip, problem.faces, w, h)
+    params = {**problem.base, **{n: v for n, v in theta.items() if n not in GEOMETRY_NAMES}}
+    return continuous_image(
+        problem.config, problem.faces, problem.adj, problem.wf, ids, clip, eye, nrm, view, params, problem.background
+    )
+
+
+def residuals(problem: GeometryProblem, theta: dict):
+    """Colour, silhouette and smoothness residuals, one vector."""
+    rgb, alpha = images(problem, theta)
+    wc, ws, wl = (jnp.sqrt(problem.weights[k]) for k in range(3))
+    parts = [(wc * (rgb - problem.target) * problem.mask[..., None]).reshape(-1)]
+    parts.append((ws * (alpha - problem.silhouette)).reshape(-1))
+    if "vertices" in theta:
+        parts.append((wl * (problem.laplacian @ theta["vertices"])).reshape(-1))
+    return jnp.concatenate(parts)
+
+
+def _natural(name: str, u):
+    if name in ("translate", "rotate", "camera_eye", "camera_target", "vertices"):
+        return u
+    if name == "scale":
+        return jnp.exp(u)
+    if name == "fovy":
+        return _FOVY_MAX * jax.nn.sigmoid(u)
+    return from_unconstrained(name, u)
+
+
+def _unconstrained(name: str, x):
+    if name in ("translate", "rotate", "camera_eye", "camera_target", "vertices"):
+        return x
+    if name == "scale":
+        return jnp.log(x)
+    if name == "fovy":
+        r = x / _FOVY_MAX
+        return jnp.log(r) - jnp.log1p(-r)
+    return to_unconstrained(name, x)
+
+
+def _natural_all(names, u):
+    return {n: _natural(n, u[n]) for n in names}
+
+
+@eqx.filter_jit
+def _solve(problem: GeometryProblem, u0: dict):
+    """One solve: the natural values, optimistix's result and the steps."""
+    names = problem.names
+
+    def fn(u, _):
+        r = residuals(problem, _natural_all(names, u))
+        pins = [(jnp.sum(u[n] * u[n]) - 1.0)[None] for n in names if BOUNDS.get(n) == "direction"]
+        return jnp.concatenate([r, *pins]) if pins else r
+
+    sol = optx.least_squares(fn, problem.solver.optx, u0, max_steps=problem.max_steps, throw=False)
+    return _natural_all(names, sol.value), sol.result, sol.stats["num_steps"]
+
+
+@eqx.filter_jit
+def _jacobian(problem: GeometryProblem, theta: dict):
+    """The residuals and their Jacobian in the natural values (a dict of (n, size))."""
+    r = residuals(problem, theta)
+    jac = jax.jacfwd(lambda t: residuals(problem, t))(theta)
+    return r, {n: jac[n].reshape(r.shape[0], -1) for n in problem.names}
+
+
+def check_vertices_memory(scene: Scene, n_residuals: int) -> None:
+    """Refuse a vertex fit whose Jacobian (residuals x 3 V float32, a few copies) would not fit."""
+    need = 4 * n_residuals * 3 * len(scene.mesh.vertices) * 4
+    have = available_bytes()
+    if need > have:
+        raise InputError(
+            f"fit: vertices of a mesh of {len(scene.mesh.vertices)} vertices at {scene.width}x{scene.height} needs "
+            f"about {need / 2**30:.1f} GiB for its Jacobian, more than the {have / 2**30:.1f} GiB available; "
+            "expected a smaller mesh or image, or a pose fit"
+        )
+
+
+def silhouette_of(scene: Scene, target_rgba: np.ndarray | None, silhouette) -> np.ndarray | None:
+    """The silhouette target (H, W) float32 in [0, 1], top row first: ``silhouette`` (an image or
+    PNG path; nonzero or its grey level is coverage), else an RGBA target's alpha, else None."""
+    from .image import read_png
+
+    if silhouette is None:
+        if target_rgba is not None and target_rgba.ndim == 3 and target_rgba.shape[-1] == 4:
+            a = target_rgba[..., 3]
+            return (a.astype(np.float32) / (255.0 if a.dtype == np.uint8 else 1.0)).astype(np.float32)
+        return None
+    s = read_png(silhouette) if isinstance(silhouette, str) else np.asarray(silhouette)
+    if s.ndim == 3:
+        s = s[..., 3] if s.shape[-1] == 4 else s[..., :3].mean(-1)
+    w, h = scene.size
+    if s.shape != (h, w):
+        raise InputError(f"silhouette: expected an image of {w}x{h} (the scene's size), got shape {s.shape}")
+    if s.dtype == np.uint8:
+        s = s.astype(np.float32) / 255.0
+    elif s.dtype == np.uint16:
+        s = s.astype(np.float32) / 65535.0
+    s = np.asarray(s, np.float32)
+    if not np.all(np.isfinite(s)):
+        raise InputError("silhouette: expected finite values, got NaN or infinity")
+    return np.clip(s, 0.0, 1.0)
+
+
+def fitted_scene(scene: Scene, params: dict) -> Scene:
+    """``scene`` with every fitted value in place: pose as translate, rotate_deg and scale, the
+    camera's eye, target and fovy_deg, the vertices moved, the material and light (`fit`'s
+    reported ``params``)."""
+    from .mesh import make_mesh
+    from .parameters import BY_NAME
+
+    kw: dict = {}
+    for key in ("translate", "rotate_deg"):
+        if key in params:
+            kw[key] = tuple(float(x) for x in params[key])
+    if "scale" in params:
+        kw["scale"] = float(params["scale"])
+    cam = {}
+    if "camera_eye" in params:
+        cam["eye"] = tuple(float(x) for x in params["camera_eye"])
+    if "camera_target" in params:
+        cam["target"] = tuple(float(x) for x in params["camera_target"])
+    if "fovy_deg" in params:
+        cam["fovy_deg"] = float(params["fovy_deg"])
+    if cam:
+        kw["camera"] = dataclasses.replace(scene.camera, **cam)
+    if "vertices" in params:
+        m = scene.mesh
+        kw["mesh"] = make_mesh(np.asarray(params["vertices"], np.float32), m.faces, name=m.name)
+    sections: dict = {}
+    for n, v in params.items():
+        if n in BY_NAME:
+            p = BY_NAME[n]
+            val = float(v) if np.ndim(v) == 0 else tuple(float(x) for x in np.asarray(v).reshape(-1))
+            sections.setdefault(p.section, {})[p.field] = val
+    for s, fields in sections.items():
+        kw[s] = dataclasses.replace(getattr(scene, s), **fields)
+    return dataclasses.replace(scene, **kw)
+
+
+def _reported(scene: Scene, rotation0: np.ndarray, natural: dict) -> dict:
+    """The fitted values under the scene file's names and units."""
+    out = {}
+    for n, v in natural.items():
+        v = np.asarray(v, np.float64)
+        if n == "rotate":
+            out["rotate_deg"] = geo.euler_deg(_rotation(v, rotation0)).astype(np.float32)
+        elif n == "fovy":
+            out["fovy_deg"] = np.float32(math.degrees(float(v)))
+        elif n == "vertices":
+            out["vertices"] = (np.asarray(scene.mesh.vertices, np.float64) + v).astype(np.float32)
+        else:
+            out[n] = v.astype(np.float32)
+    return out
+
+
+def _rotation(w: np.ndarray, rotation0: np.ndarray) -> np.ndarray:
+    """``exp([w]) R0`` in float64 (numpy)."""
+    t = float(np.linalg.norm(w))
+    k = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]], np.float64)
+    a = math.sin(t) / t if t > 1e-12 else 1.0
+    b = (1 - math.cos(t)) / t**2 if t > 1e-12 else 0.5
+    return (np.eye(3) + a * k + b * k @ k) @ rotation0
+
+
+def _standard_errors(names, natural, jac: dict, rss: float, n_obs: int, rotation0) -> dict:
+    """Gauss-Newton standard errors ``sqrt(diag(s^2 (J^T J)^-1))`` under the reported names; a
+    direction the residuals do not determine (a symmetry: J^T J singular there) gives inf for
+    every value it moves."""
+    J = np.concatenate([np.asarray(jac[n], np.float64) for n in names], axis=1)
+    jtj = J.T @ J
+    p = jtj.shape[0]
+    s2 = rss / max(n_obs - p, 1)
+    evals, evecs = np.linalg.eigh(jtj)
+    free = evals <= max(evals.max(), 1e-300) * 1e-9
+    inv = np.where(free, 0.0, 1.0 / np.where(free, 1.0, evals))
+    cov = s2 * (evecs * inv) @ evecs.T
+    var = np.diag(cov).copy()
+    undetermined = (np.abs(evecs[:, free]) > 1e-3).any(axis=1) if free.any() else np.zeros(p, bool)
+    var[undetermined] = np.inf
+    out, k = {}, 0
+    for n in names:
+        size = int(np.prod(np.shape(natural[n]))) or 1
+        cols = slice(k, k + size)
+        se = np.sqrt(np.clip(var[cols], 0, None))
+        if n == "rotate":
+            # the tangent rotation's covariance mapped to the Euler angles (numerical Jacobian)
+            w = np.asarray(natural[n], np.float64)
+            e0 = geo.euler_deg(_rotation(w, rotation0))
+            d = np.stack(
+                [(geo.euler_deg(_rotation(w + 1e-6 * np.eye(3)[i], rotation0)) - e0) / 1e-6 for i in range(3)], 1
+            )
+            c = cov[cols, cols]
+            if undetermined[cols].any():
+                out["rotate_deg"] = np.full(3, np.inf, np.float32)
+            else:
+                out["rotate_deg"] = np.sqrt(np.clip(np.diag(d @ c @ d.T), 0, None)).astype(np.float32)
+        elif n == "fovy":
+            out["fovy_deg"] = np.float32(math.degrees(float(se[0])))
+        else:
+            out[n] = se.reshape(np.shape(natural[n])).astype(np.float32)
+        k += size
+    return out
+
+
+def fit_geometry(
+    scene: Scene,
+    target,
+    names,
+    solver,
+    mask=None,
+    silhouette=None,
+    silhouette_weight: float = 1.0,
+    smoothness: float = 1.0,
+    max_steps: int = 256,
+):
+    """`difflight.fit` for a fit that moves geometry (`moves_geometry`); its arguments as there.
+
+    target: the colour target, or None for a fit from the silhouette alone. silhouette: the
+    coverage to fit ((H, W) image or PNG path); None: an RGBA target's alpha, if any.
+    silhouette_weight: the silhouette term's weight against the colour's. smoothness: the weight
+    of the Laplacian term of a vertex fit.
+    """
+    from .fitting import FitResult, target_and_mask
+    from .parameters import check_fit_names
+    from .pipeline import render
+
+    t0 = time.perf_counter()
+    names = expand(names)
+    geo_names = tuple(n for n in names if n in GEOMETRY_NAMES)
+    mat_names = tuple(n for n in names if n not in GEOMETRY_NAMES)
+    if mat_names:
+        check_fit_names(scene, mat_names)
+    w, h = scene.size
+    raw = None
+    if target is not None:
+        raw = np.asarray(target) if not isinstance(target, str) else None
+        tf, m = target_and_mask(scene, target, None)
+        if mask is not None:
+            mk = np.asarray(mask)
+            if mk.shape != (h, w):
+                raise InputError(f"mask: expected shape ({h}, {w}), got {mk.shape}")
+            colour_mask = mk.astype(np.float32)
+        else:
+            colour_mask = np.ones((h, w), np.float32)  # the background is part of the fit
+        if isinstance(target, str):
+            from .image import read_png
+
+            raw = read_png(target)
+    else:
+        tf, colour_mask = np.zeros((h, w, 3), np.float32), np.zeros((h, w), np.float32)
+    sil = silhouette_of(scene, raw, silhouette)
+    if sil is None and target is None:
+        raise InputError("target: expected a colour target or a silhouette, got neither")
+    if sil is not None and not (sil > 0).any():
+        raise InputError("silhouette: expected a mask that covers some pixel, got an empty one")
+    if sil is None:
+        sil = np.zeros((h, w), np.float32)
+        silhouette_weight = 0.0
+    n_res = h * w * 4
+    if "vertices" in geo_names:
+        check_vertices_memory(scene, n_res)
+    c = scene.camera
+    rotation0 = geo.euler_matrix(scene.rotate_deg)
+    start = {
+        "translate": np.asarray(scene.translate, np.float32),
+        "rotation": rotation0.astype(np.float32),
+        "scale": np.float32(scene.scale),
+        "eye": np.asarray(c.eye, np.float32),
+        "target": np.asarray(c.target, np.float32),
+        "up": np.asarray(c.up, np.float32),
+        "fovy": np.float32(math.radians(c.fovy_deg)),
+    }
+    init_natural = {
+        "translate": start["translate"],
+        "rotate": np.zeros(3, np.float32),
+        "scale": start["scale"],
+        "camera_eye": start["eye"],
+        "camera_target": start["target"],
+        "fovy": start["fovy"],
+        "vertices": np.zeros((len(scene.mesh.vertices), 3), np.float32),
+    }
+    base = params_of(scene)
+    adj, wf = adjacency(scene.mesh.vertices, scene.mesh.faces)
+    lap = (
+        geo.laplacian(scene.mesh.faces, len(scene.mesh.vertices))
+        if "vertices" in geo_names
+        else np.zeros((0, 0), np.float32)
+    )
+    m = scene.mesh.device
+    problem = GeometryProblem(
+        scene.shading,
+        geo_names + mat_names,
+        solver,
+        max_steps,
+        (w, h),
+        (float(c.near), float(c.far)),
+        m["vertices"],
+        m["normals"],
+        m["faces"],
+        jnp.asarray(adj),
+        jnp.asarray(wf),
+        jax.device_put(start),
+        base,
+        jnp.asarray(scene.background, jnp.float32),
+        jnp.asarray(tf),
+        jnp.asarray(colour_mask),
+        jnp.asarray(sil),
+        jnp.asarray([1.0, silhouette_weight, smoothness], jnp.float32),
+        jnp.asarray(lap),
+    )
+    init = {n: init_natural[n] for n in geo_names}
+    init.update({n: np.asarray(base[n], np.float32) for n in mat_names})
+    u0 = {n: _unconstrained(n, jnp.asarray(v)) for n, v in init.items()}
+    natural, result, steps = _solve(problem, u0)
+    natural = {n: np.asarray(v) for n, v in natural.items()}
+    r, jac = _jacobian(problem, {n: jnp.asarray(v) for n, v in natural.items()})
+    r = np.asarray(r, np.float64)
+    rss = float(r @ r)
+    n_obs = int(colour_mask.sum()) * 3 + (h * w if silhouette_weight > 0 else 0)
+    stderr = _standard_errors(problem.names, natural, jac, rss, n_obs, rotation0)
+    params = _reported(scene, rotation0, natural)
+    initial = _reported(scene, rotation0, init)
+    fitted = fitted_scene(scene, params)
+    image = render(fitted)
+    success = bool(result == optx.RESULTS.successful)
+    return FitResult(
+        params=params,
+        initial=initial,
+        stderr=stderr,
+        loss=rss / max(n_obs, 1),
+        steps=int(steps),
+        success=success,
+        message="" if success else str(optx.RESULTS[result]),
+        seconds=time.perf_counter() - t0,
+        image=image,
+        scene=fitted,
+    )
+
+
+__all__ = ["GEOMETRY", "GEOMETRY_NAMES", "GROUPS", "expand", "fit_geometry", "fitted_scene", "moves_geometry"]
