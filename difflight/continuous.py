@@ -36,13 +36,21 @@ from .reflect import REFLECTION, light_vector
 
 
 def _host(clip, faces, width, height):
-    return np.asarray(raster.rasterize(np.asarray(clip), np.asarray(faces), int(width), int(height)).tri)
+    clip, faces = np.asarray(clip), np.asarray(faces)
+    c = clip[faces][..., [0, 1, 3]].astype(np.float64)
+    facing = np.linalg.det(c) > 0  # counter-clockwise in the window: its outside faces the eye
+    ahead = (c[..., 2] > 0).all(axis=1)
+    # the triangles that face away drawn as points (same shapes: nothing to compile again)
+    shown = np.where((facing | ~ahead)[:, None], faces, faces[:, :1])
+    return np.asarray(raster.rasterize(clip, shown, int(width), int(height)).tri)
 
 
 def visible_triangles(clip, faces, width: int, height: int):
     """(H, W) int32, GL row order: the triangle the GL rasterization shows at each pixel of the
-    clip-space positions ``clip`` (V, 4), -1 for the background; in a traced computation, a
-    host callback to `difflight.raster.rasterize` (not differentiated)."""
+    clip-space positions ``clip`` (V, 4), -1 for the background, with the triangles that face
+    away from the eye culled (on a closed mesh they show only in slivers along its outline,
+    where a pixel would flip between the two sides of a fold); in a traced computation, a host
+    callback to `difflight.raster.rasterize` (not differentiated)."""
     clip = jax.lax.stop_gradient(clip)
     out = jax.ShapeDtypeStruct((height, width), jnp.int32)
     return jax.pure_callback(lambda c, f: _host(c, f, width, height), out, clip, faces, vmap_method="sequential")

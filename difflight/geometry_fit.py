@@ -91,6 +91,7 @@ class GeometryProblem(eqx.Module):
     mask: jax.Array  # (H, W) the colour term's pixels
     silhouette: jax.Array  # (H, W) the target's coverage in [0, 1]
     weights: jax.Array  # (3,) colour, silhouette, smoothness
+    blur: jax.Array  # () the Gaussian blur of the residual images, in pixels (0: none)
     laplacian: jax.Array  # (V, V), or (0, 0) without a vertex fit
 
 
@@ -131,12 +132,36 @@ def images(problem: GeometryProblem, theta: dict):
     )
 
 
+BLUR_RADIUS = 8  # taps each side of the residual's Gaussian blur
+BLURS = (4.0, 2.0, 1.0, 0.0)  # the solve's levels: a wide basin first, then the sharp image
+
+
+def gaussian_blur(img, sigma):
+    """``img`` (H, W, C) convolved with a normalized Gaussian of ``sigma`` pixels (0: unchanged),
+    separably, zero outside the image. One compiled program for every sigma."""
+    x = jnp.arange(-BLUR_RADIUS, BLUR_RADIUS + 1, dtype=jnp.float32)
+    s = jnp.maximum(sigma, 1e-3)
+    k = jnp.exp(-0.5 * (x / s) ** 2)
+    k = k / jnp.sum(k)
+    r = BLUR_RADIUS
+    for axis in (0, 1):
+        pad = [(0, 0)] * img.ndim
+        pad[axis] = (r, r)
+        p = jnp.pad(img, pad)
+        n = img.shape[axis]
+        img = sum(k[i] * jax.lax.slice_in_dim(p, i, i + n, axis=axis) for i in range(2 * r + 1))
+    return img
+
+
 def residuals(problem: GeometryProblem, theta: dict):
-    """Colour, silhouette and smoothness residuals, one vector."""
+    """Colour, silhouette and smoothness residuals, one vector; the images blurred by
+    ``problem.blur`` (a wide basin for the first levels of the solve)."""
     rgb, alpha = images(problem, theta)
     wc, ws, wl = (jnp.sqrt(problem.weights[k]) for k in range(3))
-    parts = [(wc * (rgb - problem.target) * problem.mask[..., None]).reshape(-1)]
-    parts.append((ws * (alpha - problem.silhouette)).reshape(-1))
+    colour = (rgb - problem.target) * problem.mask[..., None]
+    diff = jnp.concatenate([colour, (alpha - problem.silhouette)[..., None]], -1)
+    diff = gaussian_blur(diff, problem.blur)
+    parts = [(wc * diff[..., :3]).reshape(-1), (ws * diff[..., 3]).reshape(-1)]
     if "vertices" in theta:
         parts.append((wl * (problem.laplacian @ theta["vertices"])).reshape(-1))
     return jnp.concatenate(parts)
@@ -338,13 +363,15 @@ def fit_geometry(
     silhouette_weight: float = 1.0,
     smoothness: float = 1.0,
     max_steps: int = 256,
+    blurs=BLURS,
 ):
     """`difflight.fit` for a fit that moves geometry (`moves_geometry`); its arguments as there.
 
     target: the colour target, or None for a fit from the silhouette alone. silhouette: the
     coverage to fit ((H, W) image or PNG path); None: an RGBA target's alpha, if any.
     silhouette_weight: the silhouette term's weight against the colour's. smoothness: the weight
-    of the Laplacian term of a vertex fit.
+    of the Laplacian term of a vertex fit. blurs: the solve's levels, the residual's Gaussian
+    blur in pixels at each, ending at 0 (`BLURS`).
     """
     from .fitting import FitResult, target_and_mask
     from .parameters import check_fit_names
@@ -433,11 +460,17 @@ def fit_geometry(
         jnp.asarray(sil),
         jnp.asarray([1.0, silhouette_weight, smoothness], jnp.float32),
         jnp.asarray(lap),
+        jnp.float32(0.0),
     )
     init = {n: init_natural[n] for n in geo_names}
     init.update({n: np.asarray(base[n], np.float32) for n in mat_names})
     u0 = {n: _unconstrained(n, jnp.asarray(v)) for n, v in init.items()}
-    natural, result, steps = _solve(problem, u0)
+    steps = 0
+    for sigma in blurs:  # one compiled solve for every level
+        problem = dataclasses.replace(problem, blur=jnp.float32(sigma))
+        natural, result, level_steps = _solve(problem, u0)
+        u0 = {n: _unconstrained(n, v) for n, v in natural.items()}
+        steps += int(level_steps)
     natural = {n: np.asarray(v) for n, v in natural.items()}
     r, jac = _jacobian(problem, {n: jnp.asarray(v) for n, v in natural.items()})
     r = np.asarray(r, np.float64)
@@ -454,7 +487,7 @@ def fit_geometry(
         initial=initial,
         stderr=stderr,
         loss=rss / max(n_obs, 1),
-        steps=int(steps),
+        steps=steps,
         success=success,
         message="" if success else str(optx.RESULTS[result]),
         seconds=time.perf_counter() - t0,
