@@ -1,0 +1,358 @@
+"""Geometry in the fit: the differentiable transforms, the continuous image and its Jacobian,
+and pose, camera and silhouette fits whose images stay the GL-exact render."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import difflight as dl
+from difflight import camera as cam
+from difflight import continuous as C
+from difflight import geometry as geo
+from difflight import geometry_fit as GF
+from difflight.errors import InputError
+
+
+def rot(deg_axis, angle_deg):
+    a = np.asarray(deg_axis, np.float64)
+    return GF._rotation(np.radians(angle_deg) * a / np.linalg.norm(a), np.eye(3))
+
+
+# --- transforms ------------------------------------------------------------------------------
+
+
+def test_euler_angles_round_trip_in_the_scene_files_convention():
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        a = rng.uniform([-179, -89, -179], [179, 89, 179])
+        np.testing.assert_allclose(geo.euler_deg(geo.euler_matrix(a)), a, atol=1e-9)
+        # M = T Rz Ry Rx S, as difflight.camera.model_matrix
+        np.testing.assert_allclose(geo.euler_matrix(a), cam.model_matrix(rotate_deg=a)[:3, :3], atol=1e-12)
+
+
+def test_rotation_vector_is_rodrigues_with_finite_gradients_at_zero():
+    w = np.array([0.3, -0.2, 0.5])
+    r = np.asarray(geo.rotation_exp(jnp.asarray(w)))
+    np.testing.assert_allclose(r, GF._rotation(w, np.eye(3)), atol=1e-6)
+    assert geo.rotation_angle_deg(np.eye(3), r) == pytest.approx(np.degrees(np.linalg.norm(w)), abs=1e-4)
+    g = jax.jacfwd(geo.rotation_exp)(jnp.zeros(3))
+    assert np.all(np.isfinite(np.asarray(g)))
+    # d/dw exp([w]) at 0 is the cross-product matrix of w's unit vectors
+    np.testing.assert_allclose(np.asarray(g)[..., 2], [[0, -1, 0], [1, 0, 0], [0, 0, 0]], atol=1e-6)
+
+
+def test_matrices_in_jax_are_the_camera_modules():
+    eye, target, up = np.array([1.0, 2.0, 4.0]), np.array([0.1, -0.2, 0.3]), np.array([0.0, 1.0, 0.0])
+    np.testing.assert_allclose(
+        geo.look_at(*(jnp.asarray(a) for a in (eye, target, up))), cam.look_at(eye, target, up), atol=1e-6
+    )
+    np.testing.assert_allclose(
+        geo.perspective(jnp.float32(0.7), 1.5, 0.1, 100.0), cam.perspective(0.7, 1.5, 0.1, 100.0), rtol=1e-6
+    )
+    m = geo.model_matrix(jnp.asarray([1.0, 2, 3]), jnp.asarray(geo.euler_matrix((10, 20, 30))), jnp.float32(2.0))
+    np.testing.assert_allclose(m, cam.model_matrix((1, 2, 3), (10, 20, 30), 2.0), atol=1e-6)
+
+
+def test_adjacency_pairs_every_edge_of_a_closed_mesh():
+    m = dl.builtin("torus")
+    adj, wf = C.adjacency(m.vertices, m.faces)
+    assert (adj >= 0).all()
+    f = np.asarray(m.faces)
+    for t in (0, 17, 500):
+        for k in range(3):
+            n = adj[t, k]
+            edge = {f[t, (k + 1) % 3], f[t, (k + 2) % 3]}
+            assert edge <= set(f[n]) and n != t
+
+
+# --- the continuous image ----------------------------------------------------------------------
+
+
+def _problem(scene, names, target=None, silhouette=None):
+    """The GeometryProblem `fit_geometry` would solve (captured before the solve)."""
+    seen = {}
+
+    def capture(problem, u0):
+        seen["p"] = problem
+        raise KeyboardInterrupt
+
+    real = GF._solve
+    GF._solve = capture
+    try:
+        GF.fit_geometry(
+            scene,
+            dl.render(scene) if target is None else target,
+            names,
+            dl.fitting.solver_of("lm"),
+            silhouette=silhouette,
+            blurs=(0.0,),
+        )
+    except KeyboardInterrupt:
+        pass
+    finally:
+        GF._solve = real
+    return seen["p"]
+
+
+def _theta(problem, names):
+    st = problem.start
+    values = {
+        "translate": st["translate"],
+        "rotate": jnp.zeros(3, jnp.float32),
+        "scale": st["scale"],
+        "camera_eye": st["eye"],
+        "camera_target": st["target"],
+        "fovy": st["fovy"],
+        "vertices": jnp.zeros_like(problem.vertices),
+    }
+    out = {n: values[n] for n in names if n in values}
+    out.update({n: problem.base[n] for n in names if n not in values})
+    return out
+
+
+CONFIGS = [
+    ("lambert", "phong", "directional"),
+    ("phong", "phong", "directional"),
+    ("blinn", "gouraud", "directional"),
+    ("minnaert", "flat", "directional"),
+    ("toon", "phong", "directional"),
+    ("phong", "gouraud", "point"),
+    ("blinn", "flat", "point"),
+    ("phong", "phong", "point"),
+]
+
+
+def _scene(model, interp, light, mesh="torus", size=(40, 40)):
+    return dl.Scene(
+        mesh=dl.builtin(mesh),
+        size=size,
+        rotate_deg=(60.0, 20.0, 0.0),  # the torus' inner rim in front of its far side: an occlusion edge
+        translate=(0.1, 0.0, 0.0),
+        light=dl.Light(kind=light),
+        material=dl.Material(model=model, interp=interp),
+    )
+
+
+@pytest.mark.parametrize("config", CONFIGS, ids=["-".join(c) for c in CONFIGS])
+def test_continuous_image_is_the_render_where_no_edge_is_near(config):
+    scene = _scene(*config)
+    p = _problem(scene, ["translate"])
+    rgb, alpha = jax.jit(GF.images)(p, _theta(p, ["translate"]))
+    exact = dl.render(scene)
+    cov = dl.coverage(scene)
+    inner = cov & (np.asarray(alpha) == 1.0)
+    # away from visibility edges only the continuous barycentrics differ from the driver's planes
+    far = inner.copy()
+    for axis in (0, 1):
+        for shift in (1, -1):
+            far &= np.roll(inner, shift, axis)
+    assert far.sum() > 100
+    err = np.abs(np.asarray(rgb) - exact).max(-1)[far]
+    assert np.quantile(err, 0.99) < 2e-3, config
+    # the silhouette: alpha is the coverage except along the outline, within one pixel of it
+    assert np.mean(np.abs(np.asarray(alpha) - cov)) < 0.1
+
+
+def _directional_check(problem, names, h, seed=0):
+    """||J d - central difference|| / ||J d|| along a random direction d of the natural values,
+    for the residuals with no blur."""
+    theta = _theta(problem, names)
+    f = jax.jit(lambda t: GF.residuals(problem, t))
+    rng = np.random.default_rng(seed)
+    d = {n: jnp.asarray(rng.normal(size=np.shape(v)) * _unit(n), jnp.float32) for n, v in theta.items()}
+    jd = jax.jit(lambda t, d: jax.jvp(lambda x: GF.residuals(problem, x), (t,), (d,))[1])(theta, d)
+    plus = f({n: theta[n] + h * d[n] for n in theta})
+    minus = f({n: theta[n] - h * d[n] for n in theta})
+    fd = (plus - minus) / (2 * h)
+    jd = np.asarray(jd, np.float64)
+    return float(np.linalg.norm(jd - np.asarray(fd)) / np.linalg.norm(jd)), float(np.linalg.norm(jd))
+
+
+def _unit(name):
+    # a step of h = 1 moves the image by about a pixel at 40x40 for each kind of parameter
+    return {"translate": 0.08, "rotate": 0.05, "camera_eye": 0.08, "camera_target": 0.08, "fovy": 0.02}.get(name, 0.05)
+
+
+@pytest.mark.parametrize("config", CONFIGS, ids=["-".join(c) for c in CONFIGS])
+def test_jacobian_agrees_with_finite_differences_of_the_residual(config):
+    """Pose and camera at once, at steps of a third and a whole pixel: the residual's change and
+    its Jacobian agree (the continuous image moves as its derivative says, silhouette and
+    occlusion edges included)."""
+    scene = _scene(*config)
+    names = ["translate", "rotate", "camera_eye", "fovy"]
+    p = _problem(scene, names)
+    for h in (0.3, 1.0):
+        rel, norm = _directional_check(p, names, h)
+        assert norm > 0
+        assert rel < 0.25, (config, h, rel)
+
+
+def test_vertex_jacobian_agrees_with_finite_differences():
+    scene = _scene("phong", "phong", "directional", size=(32, 32))
+    p = _problem(scene, ["vertices"])
+    rel, norm = _directional_check(p, ["vertices"], 0.5)
+    assert norm > 0 and rel < 0.25, rel
+
+
+def test_without_the_edge_term_the_jacobian_misses_the_silhouette():
+    """The visibility term is what makes the Jacobian right: with the edge term's blend removed,
+    the same check fails by far (the residual moves, its derivative does not see it)."""
+    scene = _scene("lambert", "phong", "directional")
+    names = ["translate"]
+    p = _problem(scene, names)
+    rel_with, _ = _directional_check(p, names, 1.0)
+    real = C._pair_blend
+    C._pair_blend = lambda *a: tuple(jnp.zeros_like(x) for x in real(*a))
+    try:
+        rel_without, _ = _directional_check(_problem(scene, names), names, 1.0)
+    finally:
+        C._pair_blend = real
+    assert rel_with < 0.25 < rel_without
+
+
+def test_gradients_finite_for_degenerate_edge_on_and_near_plane_triangles():
+    # a degenerate triangle (repeated vertex), one edge-on to the camera, one crossing the near plane
+    v = np.array(
+        [
+            [-0.5, -0.5, 0.0],
+            [0.5, -0.5, 0.0],
+            [0.0, 0.5, 0.0],  # an ordinary triangle
+            [0.2, 0.2, 0.1],
+            [0.2, 0.2, 0.1],
+            [0.4, 0.3, 0.1],  # degenerate
+            [-0.3, 0.0, 0.5],
+            [-0.3, 0.0, -0.5],
+            [-0.3, 0.4, 0.0],  # edge-on (in the plane x = -0.3 ...)
+            [0.0, -0.3, 0.5],
+            [0.3, -0.3, 3.95],
+            [0.1, 0.1, 3.9],  # a corner at / behind the near plane
+        ],
+        np.float32,
+    )
+    f = np.arange(12, dtype=np.int32).reshape(4, 3)
+    mesh = dl.make_mesh(v, f)
+    scene = dl.Scene(mesh=mesh, size=(24, 24), camera=dl.Camera(eye=(0.0, 0.0, 4.0), near=0.1))
+    names = ["translate", "rotate", "camera_eye", "fovy", "vertices"]
+    p = _problem(scene, names)
+    jac = jax.jit(jax.jacfwd(lambda t: GF.residuals(p, t)))(_theta(p, names))
+    for n in names:
+        assert np.all(np.isfinite(np.asarray(jac[n]))), n
+
+
+# --- fits ------------------------------------------------------------------------------------
+
+
+def _offset_scene(truth, angle_deg, shift, seed=0):
+    rng = np.random.default_rng(seed)
+    axis = rng.normal(size=3)
+    r = GF._rotation(np.radians(angle_deg) * axis / np.linalg.norm(axis), geo.euler_matrix(truth.rotate_deg))
+    d = rng.normal(size=3)
+    d *= shift / np.linalg.norm(d)
+    return dataclasses.replace(truth, rotate_deg=tuple(geo.euler_deg(r)), translate=tuple(np.add(truth.translate, d)))
+
+
+def _errors(res, truth, size):
+    rot_err = geo.rotation_angle_deg(geo.euler_matrix(res.params["rotate_deg"]), geo.euler_matrix(truth.rotate_deg))
+    tr_err = np.linalg.norm(np.asarray(res.params["translate"]) - truth.translate) / size
+    return rot_err, tr_err
+
+
+@pytest.fixture(scope="module")
+def teapot_fit():
+    truth = dl.Scene(
+        mesh=dl.builtin("teapot"), size=(64, 64), rotate_deg=(20.0, 30.0, 0.0), translate=(0.1, -0.05, 0.0)
+    )
+    target = dl.to_unorm8(dl.render(truth))
+    start = _offset_scene(truth, 25.0, 0.05 * _size(truth))
+    res = dl.fit(start, target, fit=["translate", "rotate"])
+    return truth, target, start, res
+
+
+def _size(scene):
+    v = np.asarray(scene.mesh.vertices, np.float64) * scene.scale
+    return float(np.linalg.norm(v.max(0) - v.min(0)))
+
+
+def test_pose_fit_from_25_degrees_and_5_percent(teapot_fit):
+    truth, _, start, res = teapot_fit
+    rot0, tr0 = _errors(
+        dataclasses.replace(res, params={"rotate_deg": start.rotate_deg, "translate": start.translate}),
+        truth,
+        _size(truth),
+    )
+    rot, tr = _errors(res, truth, _size(truth))
+    assert rot0 > 24.9 and tr0 > 0.049
+    assert rot < 1.0 and tr < 0.01, (rot, tr)
+
+
+def test_fitted_image_is_the_gl_exact_render_of_the_fitted_scene(teapot_fit, gl):
+    _, _, _, res = teapot_fit
+    np.testing.assert_array_equal(res.image, dl.render(res.scene))
+    np.testing.assert_array_equal(dl.to_unorm8(res.image), gl.render(res.scene))
+
+
+def test_second_pose_fit_compiles_nothing(teapot_fit):
+    truth, target, _, _ = teapot_fit
+    events = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda name, *a, **k: events.append(name) if name == "/jax/core/compile/backend_compile_duration" else None
+    )
+    dl.fit(_offset_scene(truth, 10.0, 0.02, seed=3), target, fit=["translate", "rotate"])
+    assert events == [], f"{len(events)} compilations in a second fit of the same shapes"
+
+
+def test_pose_from_a_silhouette_alone():
+    truth = dl.Scene(mesh=dl.builtin("teapot"), size=(48, 48), rotate_deg=(20.0, 30.0, 0.0))
+    sil = dl.render_rgba(truth)[..., 3]
+    start = dataclasses.replace(truth, translate=(0.15, -0.1, 0.0))
+    res = dl.fit(start, None, fit=["translate"], silhouette=sil)
+    assert np.linalg.norm(res.params["translate"]) / _size(truth) < 0.01
+    with pytest.raises(InputError, match="silhouette: expected a mask that covers some pixel"):
+        dl.fit(start, None, fit=["translate"], silhouette=np.zeros((48, 48)))
+    with pytest.raises(InputError, match="target: expected a colour target or a silhouette"):
+        dl.fit(start, None, fit=["translate"])
+
+
+def test_camera_eye_and_fovy_from_a_ten_percent_offset():
+    truth = dl.Scene(mesh=dl.builtin("teapot"), size=(64, 64), rotate_deg=(20.0, 30.0, 0.0))
+    target = dl.to_unorm8(dl.render(truth))
+    c = truth.camera
+    start = dataclasses.replace(truth, camera=dataclasses.replace(c, eye=(0.3, 0.2, 4.2), fovy_deg=c.fovy_deg * 1.1))
+    res = dl.fit(start, target, fit=["camera_eye", "fovy"])
+    eye_err = np.linalg.norm(res.params["camera_eye"] - np.asarray(c.eye)) / np.linalg.norm(c.eye)
+    fovy_err = abs(float(res.params["fovy_deg"]) - c.fovy_deg) / c.fovy_deg
+    assert eye_err < 0.01 and fovy_err < 0.01, (eye_err, fovy_err)
+
+
+def test_an_undetermined_rotation_has_infinite_standard_errors():
+    """A rotation the image does not determine (a perfect sphere's: its rotation moves no pixel)
+    has infinite standard errors, not a small number that looks fitted; the translation, which
+    the image determines, keeps finite ones."""
+    truth = dl.Scene(mesh=dl.builtin("sphere", stacks=8, slices=16), size=(32, 32))
+    names = ["translate", "rotate"]
+    p = _problem(truth, names)
+    theta = {n: np.asarray(v) for n, v in _theta(p, names).items()}
+    r, jac = GF._jacobian(p, {n: jnp.asarray(v) for n, v in theta.items()})
+    jac = {n: np.asarray(v) for n, v in jac.items()}  # the tessellated sphere's, with a perfect one's rotation
+    jac["rotate"] = np.zeros_like(jac["rotate"])
+    se = GF._standard_errors(names, theta, jac, 1.0, r.shape[0], np.eye(3))
+    assert np.all(np.isinf(se["rotate_deg"]))
+    assert np.all(np.isfinite(se["translate"]))
+
+
+def test_pose_names_and_bad_input():
+    scene = dl.Scene(mesh=dl.builtin("torus"), size=(16, 16))
+    assert GF.expand(["pose", "color"]) == ("translate", "rotate", "scale", "color")
+    assert GF.moves_geometry(["pose"]) and not GF.moves_geometry(["color"])
+    target = dl.render(scene)
+    with pytest.raises(InputError, match="fit: expected parameters among"):
+        dl.fit(scene, target, fit=["translate", "colour"])
+    with pytest.raises(InputError, match="solver: a fit that moves geometry expects a least-squares solver"):
+        dl.fit(scene, target, fit=["translate"], solver="bfgs")
+    with pytest.raises(InputError, match="vertices of a mesh of"):
+        GF.check_vertices_memory(dataclasses.replace(scene, size=(4096, 4096)), 4096 * 4096 * 4)
+    with pytest.raises(InputError, match="fovy_deg"):
+        dataclasses.replace(scene, camera=dl.Camera(fovy_deg=180.0))
