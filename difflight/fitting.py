@@ -437,7 +437,9 @@ def fit(
         fit = [fit]
     if moves_geometry(fit):
         if solver.minimiser:
-            raise InputError(f"solver: a fit that moves geometry expects a least-squares solver, got {solver.optx!r}")
+            raise InputError(  # the type's name: an optimistix solver's repr runs over several lines
+                f"solver: a fit that moves geometry expects a least-squares solver, got {type(solver.optx).__name__}"
+            )
         return fit_geometry(scene, target, fit, solver, mask, silhouette, silhouette_weight, smoothness, max_steps)
     names = check_fit_names(scene, fit)
     tf, m = target_and_mask(scene, target, mask)
