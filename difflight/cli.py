@@ -226,7 +226,82 @@ def _parity(args, parity, driver, name) -> int:
 
 def _fmt(v) -> str:
     a = np.asarray(v, np.float64)
-    return f"{float(a):.5g}" if a.ndim == 0 else "(" + ", ".join(f"{x:.4g}" for x in a.ravel()) + ")"
+    if a.ndim == 0:
+        return f"{float(a):.5g}"
+    if a.size > 4:  # a vertex fit's (V, 3): its size, not every value
+        return f"{a.shape[0]}x{a.shape[1]}, max |.| {np.max(np.abs(a)):.4g}" if a.ndim == 2 else f"{a.size} values"
+    return "(" + ", ".join(f"{x:.4g}" for x in a.ravel()) + ")"
+
+
+def _json_ready(v):
+    """``v`` (nested dicts and lists) with every non-finite number (an undetermined standard
+    error is inf) as None: strict JSON has no Infinity or NaN."""
+    if isinstance(v, dict):
+        return {k: _json_ready(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_json_ready(x) for x in v]
+    if isinstance(v, float) and not np.isfinite(v):
+        return None
+    return v
+
+
+def _folder_of(option: str, path: str) -> None:
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise InputError(f"{option} {path}: expected a path in an existing folder, got no folder {folder}")
+
+
+def _weight(option: str, value: float) -> float:
+    if not (np.isfinite(value) and value >= 0):
+        raise InputError(f"{option}: expected a finite number >= 0, got {value!r}")
+    return float(value)
+
+
+def _silhouette(path: str, scene):
+    """The ``--silhouette`` PNG, checked against the scene (size, coverage), messages naming it."""
+    from . import image
+    from .geometry_fit import silhouette_of
+
+    raw = image.read_png(path)  # a missing or bad file: named by read_png
+    try:
+        sil = silhouette_of(scene, None, raw)
+    except InputError as exc:
+        raise InputError(f"--silhouette {path}: {str(exc).removeprefix('silhouette: ')}") from None
+    if not (sil > 0).any():
+        raise InputError(f"--silhouette {path}: expected a mask that covers some pixel, got an empty one")
+    return raw
+
+
+def _scene_text(scene, path: str, vertex_fit: bool) -> tuple[str, tuple | None]:
+    """The TOML text of the fitted scene for ``--save-scene path``, and for a vertex fit the moved
+    mesh (path, PLY bytes) to write beside it (the scene's [mesh] then names it)."""
+    import io
+
+    import tomli_w
+
+    from .scene import scene_to_dict
+
+    mesh = None
+    spec = None
+    if vertex_fit:
+        import trimesh
+
+        mesh_path = os.path.splitext(path)[0] + ".ply"
+        tm = trimesh.Trimesh(scene.mesh.vertices, scene.mesh.faces, process=False)
+        buf = io.BytesIO()
+        tm.export(buf, file_type="ply", vertex_normal=False)  # normals: the lecture's rule on reading
+        mesh = (mesh_path, buf.getvalue())
+        rel = os.path.relpath(os.path.abspath(mesh_path), os.path.dirname(os.path.abspath(path)))
+        spec = {"path": rel}
+    return tomli_w.dumps(scene_to_dict(scene, spec)), mesh
+
+
+def _write_atomic(path: str, data) -> str:
+    tmp = path + ".tmp"
+    with open(tmp, "wb" if isinstance(data, bytes) else "w") as fh:
+        fh.write(data)
+    os.replace(tmp, path)
+    return path
 
 
 def cmd_fit(args) -> int:
@@ -234,33 +309,69 @@ def cmd_fit(args) -> int:
 
     from . import fitting as fit_mod
     from . import image
+    from .geometry_fit import GEOMETRY_NAMES, expand, moves_geometry
 
     scene = _load(args)
-    target = image.read_png(args.target)
     names = [n.strip() for n in args.fit.split(",") if n.strip()]
+    if not names:
+        raise InputError(f"--fit: expected comma-separated parameter names, got {args.fit!r}")
+    geometry = moves_geometry(names)
+    no_target = args.target.lower() == "none"
+    if not geometry:
+        for option, given in (
+            ("--silhouette", args.silhouette is not None),
+            ("--silhouette-weight", args.silhouette_weight is not None),
+            ("--smoothness", args.smoothness is not None),
+            ("TARGET none", no_target),
+        ):
+            if given:
+                raise InputError(
+                    f"{option}: expected a fit that moves geometry ({', '.join(('pose', *GEOMETRY_NAMES))}), "
+                    f"got --fit {','.join(names)}"
+                )
+    elif args.starts != 1:
+        raise InputError(
+            f"--starts: a fit that moves geometry starts from the scene's values; expected 1, got {args.starts}"
+        )
+    if no_target and args.silhouette is None:
+        raise InputError("TARGET none: expected --silhouette MASK.png to fit to, got none")
+    vertex_fit = "vertices" in expand(names)
     out = args.output
-    out_dir = os.path.dirname(os.path.abspath(out))
-    if not os.path.isdir(out_dir):
-        raise InputError(f"-o {out}: expected a path in an existing folder, got no folder {out_dir}")
-    if args.json and not os.path.isdir(os.path.dirname(os.path.abspath(args.json))):
-        raise InputError(f"--json {args.json}: expected a path in an existing folder")
-    res = fit_mod.fit(scene, target, fit=names, solver=args.solver, starts=args.starts, max_steps=args.max_steps)
+    _folder_of("-o", out)
+    if args.json:
+        _folder_of("--json", args.json)
+    if args.save_scene:
+        _folder_of("--save-scene", args.save_scene)
+    target = None if no_target else image.read_png(args.target)
+    kw = {}
+    if geometry:
+        kw["silhouette"] = None if args.silhouette is None else _silhouette(args.silhouette, scene)
+        kw["silhouette_weight"] = _weight(
+            "--silhouette-weight", 1.0 if args.silhouette_weight is None else args.silhouette_weight
+        )
+        kw["smoothness"] = _weight("--smoothness", 1.0 if args.smoothness is None else args.smoothness)
+    res = fit_mod.fit(scene, target, fit=names, solver=args.solver, starts=args.starts, max_steps=args.max_steps, **kw)
+    # everything to write is made before the first file is: a mistake writes nothing
+    doc = json.dumps(_json_ready(res.to_json()), indent=2, allow_nan=False) + "\n" if args.json else None
+    saved = _scene_text(res.scene, args.save_scene, vertex_fit) if args.save_scene else None
     print(f"{'parameter':16s} {'initial':>28s} {'fitted':>28s} {'std. error':>28s}")
-    for n in names:
+    for n in res.params:
         print(f"{n:16s} {_fmt(res.initial[n]):>28s} {_fmt(res.params[n]):>28s} {_fmt(res.stderr[n]):>28s}")
     status = "converged" if res.success else f"did not converge: {res.message}"
     print(f"loss (MSE) {res.loss:.4g}, {res.steps} steps, {res.seconds:.2f} s, {status}")
     fitted = image.to_unorm8(res.image)
-    tgt8 = target[..., :3]
-    residual = np.clip(np.abs(fitted.astype(np.int16) - tgt8.astype(np.int16)) * 8, 0, 255).astype(np.uint8)
-    base, _ = os.path.splitext(out)
-    paths = [image.write_png(out, fitted), image.write_png(base + "-residual.png", residual)]
-    if args.json:
-        tmp = args.json + ".tmp"
-        with open(tmp, "w") as fh:
-            json.dump(res.to_json(), fh, indent=2)
-        os.replace(tmp, args.json)
-        paths.append(args.json)
+    paths = [image.write_png(out, fitted)]
+    if target is not None:
+        tgt8 = target[..., :3]
+        residual = np.clip(np.abs(fitted.astype(np.int16) - tgt8.astype(np.int16)) * 8, 0, 255).astype(np.uint8)
+        paths.append(image.write_png(os.path.splitext(out)[0] + "-residual.png", residual))
+    if doc is not None:
+        paths.append(_write_atomic(args.json, doc))
+    if saved is not None:
+        text, mesh = saved
+        if mesh is not None:
+            paths.append(_write_atomic(*mesh))
+        paths.append(_write_atomic(args.save_scene, text))
     for path in paths:
         print(path)
     return 0 if res.success else 1
@@ -391,13 +502,28 @@ def build_parser() -> argparse.ArgumentParser:
     )
     q.set_defaults(func=cmd_parity)
     f = sub.add_parser("fit", help="fit material and light parameters to a target image")
-    f.add_argument("target", help="target PNG (RGBA: alpha is the mask)")
+    f.add_argument(
+        "target", help="target PNG (RGBA: alpha is the mask); none: no colour target (a geometry fit to --silhouette)"
+    )
     _scene_args(f)
-    f.add_argument("--fit", default="color,shininess", help="comma-separated parameters (default color,shininess)")
+    f.add_argument(
+        "--fit",
+        default="color,shininess",
+        help="comma-separated parameters (default color,shininess): material and light, and geometry: "
+        "translate, rotate, scale, pose (the three), camera_eye, camera_target, fovy, vertices",
+    )
     f.add_argument("--solver", default="lm", help="lm | gauss-newton | dogleg | bfgs")
     f.add_argument("--starts", type=int, default=1, help="multi-start from N spread initial values")
     f.add_argument("--max-steps", type=int, default=256)
-    f.add_argument("--json", help="write the result as JSON here")
+    f.add_argument("--json", help="write the result as JSON here (an undetermined standard error: null)")
+    f.add_argument(
+        "--save-scene", metavar="FITTED.toml", help="write the fitted scene here (a vertex fit: and FITTED.ply)"
+    )
+    f.add_argument(
+        "--silhouette", metavar="MASK.png", help="geometry fits: the coverage to fit (default: the target's alpha)"
+    )
+    f.add_argument("--silhouette-weight", type=float, help="geometry fits: the silhouette term's weight (default 1)")
+    f.add_argument("--smoothness", type=float, help="vertex fits: the Laplacian term's weight (default 1)")
     f.add_argument("-o", "--output", default="fitted.png", help="fitted image (and NAME-residual.png)")
     f.set_defaults(func=cmd_fit)
     g = sub.add_parser("landscape", help="the loss and its derivative along a parameter (or over a pair)")
