@@ -314,3 +314,12 @@ def test_save_scene_folder_does_not_exist(capsys, inputs):
     argv = ["fit", target, scene_file, "--fit", "translate", "--save-scene", out / "no" / "s.toml", "-o", out / "f.png"]
     rc, _, err = run(capsys, *argv)
     assert_user_error(rc, err, out, "--save-scene", str(out / "no"))
+
+
+def test_save_scene_of_a_material_fit(capsys, inputs, tmp_path):
+    scene_file, target, _, out = inputs
+    argv = ["fit", target, scene_file, "--fit", "color", "--save-scene", out / "s.toml", "-o", out / "f.png"]
+    rc, _, err = run(capsys, *argv)
+    assert rc == 0, err
+    assert sorted(os.listdir(out)) == ["f-residual.png", "f.png", "s.toml"]
+    np.testing.assert_array_equal(render_file(out / "s.toml", tmp_path / "again.png"), read(out / "f.png"))
