@@ -1,0 +1,48 @@
+"""Experiments: the pose benchmark's helpers, and its --quick run as a smoke test (GL)."""
+
+import json
+import math
+
+import numpy as np
+
+import difflight as dl
+from difflight import geometry as geo
+from experiments import pose
+
+
+def test_pose_start_is_offset_by_the_asked_angle_and_shift():
+    truth = pose.truth_scene(pose.mallet(), 32)
+    for angle, shift in ((5.0, 5.0), (45.0, 10.0)):
+        start = pose.start_scene(truth, angle, shift, np.random.default_rng(1), materials=False)
+        r = geo.rotation_angle_deg(geo.euler_matrix(start.rotate_deg), geo.euler_matrix(truth.rotate_deg))
+        assert math.isclose(r, angle, abs_tol=1e-6)
+        d = np.linalg.norm(np.subtract(start.translate, truth.translate)) / pose.object_size(truth) * 100.0
+        assert math.isclose(d, shift, rel_tol=1e-6)
+
+
+def test_pose_torus_axis_error_ignores_the_turn_about_its_axis():
+    r_true = geo.euler_matrix(pose.TRUE_ROTATE)
+    about_y = geo.euler_matrix((0.0, 37.0, 0.0))  # the torus is made about its object y axis
+    assert pose.axis_error_deg(r_true @ about_y, r_true, pose.SYMMETRY_AXIS["torus"]) < 1e-6
+    tilt = geo.euler_matrix((3.0, 0.0, 0.0))
+    assert math.isclose(pose.axis_error_deg(r_true @ tilt, r_true, pose.SYMMETRY_AXIS["torus"]), 3.0, abs_tol=1e-6)
+
+
+def test_pose_mallet_is_a_closed_asymmetric_mesh():
+    m = pose.mallet()
+    assert isinstance(m, dl.Mesh) and len(m.faces) > 12
+    v = m.vertices.astype(np.float64)
+    assert np.allclose(v.min(0) + v.max(0), 0.0, atol=1e-6)  # centred on its bounding box
+    # no half turn about a coordinate axis maps the vertex set onto itself
+    for flip in ((-1, -1, 1), (-1, 1, -1), (1, -1, -1)):
+        assert not np.allclose(np.sort(v * flip, 0), np.sort(v, 0), atol=1e-4)
+
+
+def test_pose_quick_runs(gl, tmp_path, capsys):
+    out = tmp_path / "pose.json"
+    assert pose.main(["--quick", "--meshes", "torus", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "| torus | 128 |" in text and "Mitsuba 3" in text
+    rows = json.loads(out.read_text())["rows"]
+    assert len(rows) == 2 and all(len(r["runs"]) == 3 for r in rows)
+    assert all("axis" in run for r in rows for run in r["runs"])
