@@ -458,9 +458,9 @@ def fit_geometry(
         jnp.asarray(tf),
         jnp.asarray(colour_mask),
         jnp.asarray(sil),
-        jnp.asarray([1.0, silhouette_weight, smoothness], jnp.float32),
-        jnp.asarray(lap),
-        jnp.float32(0.0),
+        weights=jnp.asarray([1.0, silhouette_weight, smoothness], jnp.float32),
+        blur=jnp.float32(0.0),
+        laplacian=jnp.asarray(lap),
     )
     init = {n: init_natural[n] for n in geo_names}
     init.update({n: np.asarray(base[n], np.float32) for n in mat_names})
