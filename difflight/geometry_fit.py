@@ -369,11 +369,16 @@ def fit_geometry(
 
     target: the colour target, or None for a fit from the silhouette alone. silhouette: the
     coverage to fit ((H, W) image or PNG path); None: an RGBA target's alpha, if any.
-    silhouette_weight: the silhouette term's weight against the colour's. smoothness: the weight
+    silhouette_weight: the silhouette term's weight against the colour's. Material and light
+    names are fitted with the geometry, then once more at the fitted geometry on the GL-exact
+    shading (`difflight.fitting.fit`). ``loss`` is the mean squared error of ``image``, the
+    render of the fitted scene, over the fitted pixels (of the continuous silhouette residual
+    for a fit from a silhouette alone). smoothness: the weight
     of the Laplacian term of a vertex fit. blurs: the solve's levels, the residual's Gaussian
     blur in pixels at each, ending at 0 (`BLURS`).
     """
     from .fitting import FitResult, target_and_mask
+    from .fitting import fit as material_fit
     from .parameters import check_fit_names
     from .pipeline import render
 
@@ -480,16 +485,29 @@ def fit_geometry(
     params = _reported(scene, rotation0, natural)
     initial = _reported(scene, rotation0, init)
     fitted = fitted_scene(scene, params)
-    image = render(fitted)
     success = bool(result == optx.RESULTS.successful)
+    message = "" if success else str(optx.RESULTS[result])
+    if mat_names and target is not None:
+        # the material and light once more, at the fitted geometry, on the GL-exact shading
+        # (`difflight.fitting`): the continuous image's colours are the render's only inside
+        # the outline, and its optimum's pose error would bias them
+        polish = material_fit(fitted, tf, fit=mat_names, solver=solver.optx, mask=colour_mask > 0, max_steps=max_steps)
+        params.update(polish.params)
+        stderr.update(polish.stderr)
+        steps += polish.steps
+        fitted = polish.scene
+        success, message = success and polish.success, message or polish.message
+    image = render(fitted)
+    m3 = colour_mask[..., None] > 0
+    loss = float(np.sum(((image - tf) * m3) ** 2) / max(int(m3.sum()) * 3, 1)) if target is not None else rss / n_obs
     return FitResult(
         params=params,
         initial=initial,
         stderr=stderr,
-        loss=rss / max(n_obs, 1),
+        loss=loss,
         steps=steps,
         success=success,
-        message="" if success else str(optx.RESULTS[result]),
+        message=message,
         seconds=time.perf_counter() - t0,
         image=image,
         scene=fitted,

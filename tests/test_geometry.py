@@ -281,6 +281,30 @@ def test_pose_fit_from_25_degrees_and_5_percent(teapot_fit):
     assert rot < 1.0 and tr < 0.01, (rot, tr)
 
 
+def test_joint_pose_and_material_within_the_material_tolerances():
+    """Pose, colour and shininess at once, from 25 degrees, 5 % and a grey start: the material
+    within issue 4's tolerances (2/255 in colour, 2 % in shininess), at issue 20's 128x128."""
+    truth = dl.Scene(
+        mesh=dl.builtin("teapot"),
+        size=(128, 128),
+        rotate_deg=(20.0, 30.0, 0.0),
+        translate=(0.1, -0.05, 0.0),
+        material=dl.Material(color=(0.7, 0.4, 0.3), shininess=40.0),
+    )
+    target = dl.to_unorm8(dl.render(truth))
+    start = _offset_scene(truth, 25.0, 0.05 * _size(truth))
+    start = dataclasses.replace(
+        start, material=dataclasses.replace(start.material, color=(0.5, 0.5, 0.5), shininess=20.0)
+    )
+    res = dl.fit(start, target, fit=["translate", "rotate", "color", "shininess"])
+    rot, tr = _errors(res, truth, _size(truth))
+    assert rot < 1.0 and tr < 0.01, (rot, tr)
+    assert np.abs(res.params["color"] - truth.material.color).max() * 255 < 2.0
+    assert abs(float(res.params["shininess"]) / 40.0 - 1.0) < 0.02
+    np.testing.assert_array_equal(res.image, dl.render(res.scene))
+    assert res.loss == pytest.approx(float(np.mean((res.image - target / 255.0) ** 2)), rel=1e-4)
+
+
 def test_fitted_image_is_the_gl_exact_render_of_the_fitted_scene(teapot_fit, gl):
     _, _, _, res = teapot_fit
     np.testing.assert_array_equal(res.image, dl.render(res.scene))
