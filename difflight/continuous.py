@@ -119,6 +119,7 @@ def _depth(e, zc, wc, X, Y):
 
 
 WALK = 64  # the most triangles a walk along one pixel pair's segment crosses (more: no edge found)
+SHORT_WALK = 4  # the steps every pair's walk takes before the pairs still walking are compacted
 
 
 def _walk(e, orient, adj, wf, start_tri, end_tri, Xs, Ys, Xe, Ye):
@@ -135,33 +136,52 @@ def _walk(e, orient, adj, wf, start_tri, end_tri, Xs, Ys, Xe, Ye):
     the GL rasterization's snapped one: the edge is the one just beyond the end); 0 where the
     surface goes on to the end pixel's triangle, or the walk is longer than `WALK`. tri, edge:
     the triangle and its edge (index k of `edge_functions`) at levels 1 and 2."""
-    end_safe = jnp.maximum(end_tri, 0)
+    shape = start_tri.shape
+    data = tuple(a.reshape(-1) for a in (end_tri, Xs, Ys, Xe, Ye))
 
-    def same_surface(t):  # the end pixel's triangle, or one with a vertex in common with it
-        shared = jnp.any(wf[t][..., :, None] == wf[end_safe][..., None, :], axis=(-1, -2))
-        return (end_tri >= 0) & ((t == end_tri) | shared)
-
-    def step(state):
-        i, cur, going, level, edge = state
+    def step(state, data):
+        cur, going, level, edge = state
+        end, xs, ys, xe, ye = data
         et = e[cur]
-        a_s, a_e = _eval(et, Xs, Ys), _eval(et, Xe, Ye)
+        a_s, a_e = _eval(et, xs, ys), _eval(et, xe, ye)
         out = orient[cur][..., None] * (a_e - a_s) < 0  # the half-planes the segment leaves
         s = jnp.where(out, a_s / jnp.where(out, a_s - a_e, 1.0), jnp.inf)
         k = jnp.argmin(s, axis=-1).astype(jnp.int32)
         nxt = jnp.take_along_axis(adj[cur], k[..., None], -1)[..., 0]
         ends_here = jnp.min(s, axis=-1) >= 1.0
         silhouette = (nxt < 0) | (orient[jnp.maximum(nxt, 0)] != orient[cur])
+        # the end pixel's triangle, or one with a vertex in common with it: the same surface
+        shared = jnp.any(wf[cur][..., :, None] == wf[jnp.maximum(end, 0)][..., None, :], axis=(-1, -2))
+        same = (end >= 0) & ((cur == end) | shared)
         genuine = going & ~ends_here & silhouette
-        beyond = going & ends_here & ~same_surface(cur)
+        beyond = going & ends_here & ~same
         level = jnp.where(genuine, 2, jnp.where(beyond, 1, level))
         edge = jnp.where(genuine | beyond, k, edge)
         going = going & ~ends_here & ~silhouette
-        return i + 1, jnp.where(going, nxt, cur), going, level, edge
+        return jnp.where(going, nxt, cur), going, level, edge
 
-    z = jnp.zeros(start_tri.shape, jnp.int32)
-    init = (0, start_tri, start_tri >= 0, z, z)
-    _, cur, _, level, edge = jax.lax.while_loop(lambda s: (s[0] < WALK) & jnp.any(s[2]), step, init)
-    return level, cur, edge
+    flat = start_tri.reshape(-1)
+    z = jnp.zeros(flat.shape, jnp.int32)
+    state = (flat, flat >= 0, z, z)
+    # most walks end within a few triangles (two, between neighbours of one surface): those
+    # steps over every pair, then the rest over the pairs still walking (an outline's), compacted
+    state = jax.lax.fori_loop(0, SHORT_WALK, lambda _, st: step(st, data), state)
+    n = flat.shape[0]
+    room = min(n, 8 * sum(shape))  # an outline crosses about this many pairs, or fewer
+    idx = jnp.nonzero(state[1], size=room, fill_value=n)[0]
+    take = lambda a: jnp.take(a, idx, mode="clip")  # noqa: E731
+    sub = tuple(take(a) for a in state)
+    sub = (sub[0], sub[1] & (idx < n), sub[2], sub[3])
+
+    def more(st):
+        i, st = st
+        return i + 1, step(st, tuple(take(a) for a in data))
+
+    _, sub = jax.lax.while_loop(lambda st: (st[0] < WALK - SHORT_WALK) & jnp.any(st[1][1]), more, (0, sub))
+    cur, going, level, edge = (a.at[idx].set(b, mode="drop") for a, b in zip(state, sub))
+    # a walk that did not fit in the room, or is longer than WALK, found no edge
+    level = jnp.where(going, 0, level)
+    return level.reshape(shape), cur.reshape(shape), edge.reshape(shape)
 
 
 def _crossing(e, tri, k, Xs, Ys, Xe, Ye):
