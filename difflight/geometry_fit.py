@@ -353,7 +353,21 @@ def _standard_errors(names, natural, jac: dict, rss: float, n_obs: int, rotation
     return out
 
 
-def fit_geometry(
+class Setup(NamedTuple):
+    """What a geometry fit solves (`setup`): the problem, the natural initial values, the
+    colour target and mask as arrays, the start's rotation, the material and light names,
+    and the silhouette term's weight (0 without a silhouette)."""
+
+    problem: GeometryProblem
+    init: dict
+    target: np.ndarray
+    colour_mask: np.ndarray
+    rotation0: np.ndarray
+    material_names: tuple
+    silhouette_weight: float
+
+
+def setup(
     scene: Scene,
     target,
     names,
@@ -363,26 +377,11 @@ def fit_geometry(
     silhouette_weight: float = 1.0,
     smoothness: float = 1.0,
     max_steps: int = 256,
-    blurs=BLURS,
-):
-    """`difflight.fit` for a fit that moves geometry (`moves_geometry`); its arguments as there.
-
-    target: the colour target, or None for a fit from the silhouette alone. silhouette: the
-    coverage to fit ((H, W) image or PNG path); None: an RGBA target's alpha, if any.
-    silhouette_weight: the silhouette term's weight against the colour's. Material and light
-    names are fitted with the geometry, then once more at the fitted geometry on the GL-exact
-    shading (`difflight.fitting.fit`). ``loss`` is the mean squared error of ``image``, the
-    render of the fitted scene, over the fitted pixels (of the continuous silhouette residual
-    for a fit from a silhouette alone). smoothness: the weight
-    of the Laplacian term of a vertex fit. blurs: the solve's levels, the residual's Gaussian
-    blur in pixels at each, ending at 0 (`BLURS`).
-    """
-    from .fitting import FitResult, target_and_mask
-    from .fitting import fit as material_fit
+) -> Setup:
+    """The checked `Setup` of a geometry fit (`fit_geometry`'s arguments); raises `InputError`."""
+    from .fitting import target_and_mask
     from .parameters import check_fit_names
-    from .pipeline import render
 
-    t0 = time.perf_counter()
     names = expand(names)
     geo_names = tuple(n for n in names if n in GEOMETRY_NAMES)
     mat_names = tuple(n for n in names if n not in GEOMETRY_NAMES)
@@ -469,6 +468,42 @@ def fit_geometry(
     )
     init = {n: init_natural[n] for n in geo_names}
     init.update({n: np.asarray(base[n], np.float32) for n in mat_names})
+    return Setup(problem, init, tf, colour_mask, rotation0, mat_names, silhouette_weight)
+
+
+def fit_geometry(
+    scene: Scene,
+    target,
+    names,
+    solver,
+    mask=None,
+    silhouette=None,
+    silhouette_weight: float = 1.0,
+    smoothness: float = 1.0,
+    max_steps: int = 256,
+    blurs=BLURS,
+):
+    """`difflight.fit` for a fit that moves geometry (`moves_geometry`); its arguments as there.
+
+    target: the colour target, or None for a fit from the silhouette alone. silhouette: the
+    coverage to fit ((H, W) image or PNG path); None: an RGBA target's alpha, if any.
+    silhouette_weight: the silhouette term's weight against the colour's. Material and light
+    names are fitted with the geometry, then once more at the fitted geometry on the GL-exact
+    shading (`difflight.fitting.fit`). ``loss`` is the mean squared error of ``image``, the
+    render of the fitted scene, over the fitted pixels (of the continuous silhouette residual
+    for a fit from a silhouette alone). smoothness: the weight
+    of the Laplacian term of a vertex fit. blurs: the solve's levels, the residual's Gaussian
+    blur in pixels at each, ending at 0 (`BLURS`).
+    """
+    from .fitting import FitResult
+    from .fitting import fit as material_fit
+    from .pipeline import render
+
+    t0 = time.perf_counter()
+    problem, init, tf, colour_mask, rotation0, mat_names, silhouette_weight = setup(
+        scene, target, names, solver, mask, silhouette, silhouette_weight, smoothness, max_steps
+    )
+    w, h = scene.size
     u0 = {n: _unconstrained(n, jnp.asarray(v)) for n, v in init.items()}
     steps = 0
     for sigma in blurs:  # one compiled solve for every level
@@ -514,4 +549,14 @@ def fit_geometry(
     )
 
 
-__all__ = ["GEOMETRY", "GEOMETRY_NAMES", "GROUPS", "expand", "fit_geometry", "fitted_scene", "moves_geometry"]
+__all__ = [
+    "GEOMETRY",
+    "GEOMETRY_NAMES",
+    "GROUPS",
+    "Setup",
+    "expand",
+    "fit_geometry",
+    "fitted_scene",
+    "moves_geometry",
+    "setup",
+]

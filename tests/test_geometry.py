@@ -72,29 +72,10 @@ def test_adjacency_pairs_every_edge_of_a_closed_mesh():
 
 
 def _problem(scene, names, target=None, silhouette=None):
-    """The GeometryProblem `fit_geometry` would solve (captured before the solve)."""
-    seen = {}
-
-    def capture(problem, u0):
-        seen["p"] = problem
-        raise KeyboardInterrupt
-
-    real = GF._solve
-    GF._solve = capture
-    try:
-        GF.fit_geometry(
-            scene,
-            dl.render(scene) if target is None else target,
-            names,
-            dl.fitting.solver_of("lm"),
-            silhouette=silhouette,
-            blurs=(0.0,),
-        )
-    except KeyboardInterrupt:
-        pass
-    finally:
-        GF._solve = real
-    return seen["p"]
+    """The GeometryProblem `fit_geometry` solves, with no blur."""
+    return GF.setup(
+        scene, dl.render(scene) if target is None else target, names, dl.fitting.solver_of("lm"), silhouette=silhouette
+    ).problem
 
 
 def _theta(problem, names):
