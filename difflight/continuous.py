@@ -230,20 +230,23 @@ def _pair_blend(ids, adj, wf, cw, e, zc, rgba, axis: int):
     return gain_p, gain_q
 
 
-def continuous_image(config, faces, adj, wf, ids, clip, eye_pos, eye_nrm, light_matrix, params, background):
+def continuous_image(
+    config, faces, adj, wf, ids, clip, eye_pos, eye_nrm, light_matrix, params, background, edges: bool = True
+):
     """The continuous image: (H, W, 3) colour and (H, W) alpha (coverage), top row first.
 
     config: `difflight.scene.ShadingConfig`. faces (F, 3) int32; adj, wf (F, 3) int32: `adjacency`; ids (H, W) int32 the
     GL rasterization (`visible_triangles`); clip (V, 4), eye_pos (V, 3), eye_nrm (V, 3) the
     vertex stage's positions and unit normals; light_matrix (4, 4) world -> eye; params: the
-    material and light (`difflight.params_of`); background (3,).
+    material and light (`difflight.params_of`); background (3,). edges: False leaves out the
+    visibility term (the pixels' own colours only: what the edge term adds is measured so).
     """
     e = edge_functions(clip, faces)
     zc, cw = clip[faces][..., 2], clip[faces][..., jnp.array([0, 1, 3])]
     rgb = surface_colors(config, faces, ids, e, eye_pos, eye_nrm, light_matrix, params, background)
     rgba = jnp.concatenate([rgb, (ids >= 0).astype(rgb.dtype)[..., None]], axis=-1)
     out = rgba
-    for axis in (1, 0):
+    for axis in (1, 0) if edges else ():
         gp, gq = _pair_blend(ids, adj, wf, cw, e, zc, rgba, axis)
         pad_p = ((0, 0), (0, 1), (0, 0)) if axis == 1 else ((0, 1), (0, 0), (0, 0))
         pad_q = ((0, 0), (1, 0), (0, 0)) if axis == 1 else ((1, 0), (0, 0), (0, 0))

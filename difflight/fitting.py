@@ -440,7 +440,17 @@ def fit(
             raise InputError(  # the type's name: an optimistix solver's repr runs over several lines
                 f"solver: a fit that moves geometry expects a least-squares solver, got {type(solver.optx).__name__}"
             )
-        return fit_geometry(scene, target, fit, solver, mask, silhouette, silhouette_weight, smoothness, max_steps)
+        return fit_geometry(
+            scene,
+            target,
+            fit,
+            solver,
+            mask=mask,
+            silhouette=silhouette,
+            silhouette_weight=silhouette_weight,
+            smoothness=smoothness,
+            max_steps=max_steps,
+        )
     names = check_fit_names(scene, fit)
     tf, m = target_and_mask(scene, target, mask)
     base = params_of(scene)

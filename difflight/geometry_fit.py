@@ -93,6 +93,7 @@ class GeometryProblem(eqx.Module):
     weights: jax.Array  # (3,) colour, silhouette, smoothness
     blur: jax.Array  # () the Gaussian blur of the residual images, in pixels (0: none)
     laplacian: jax.Array  # (V, V), or (0, 0) without a vertex fit
+    edges: bool = eqx.field(static=True, default=True)  # the visibility term (`continuous_image`)
 
 
 def _geometry(problem: GeometryProblem, theta: dict):
@@ -128,7 +129,18 @@ def images(problem: GeometryProblem, theta: dict):
     ids = visible_triangles(clip, problem.faces, w, h)
     params = {**problem.base, **{n: v for n, v in theta.items() if n not in GEOMETRY_NAMES}}
     return continuous_image(
-        problem.config, problem.faces, problem.adj, problem.wf, ids, clip, eye, nrm, view, params, problem.background
+        problem.config,
+        problem.faces,
+        problem.adj,
+        problem.wf,
+        ids,
+        clip,
+        eye,
+        nrm,
+        view,
+        params,
+        problem.background,
+        problem.edges,
     )
 
 
@@ -212,6 +224,19 @@ def _jacobian(problem: GeometryProblem, theta: dict):
     r = residuals(problem, theta)
     jac = jax.jacfwd(lambda t: residuals(problem, t))(theta)
     return r, {n: jac[n].reshape(r.shape[0], -1) for n in problem.names}
+
+
+def jacobian_check(problem: GeometryProblem, theta: dict, direction: dict, h: float) -> tuple[float, float]:
+    """How well the residuals' change follows their Jacobian along ``direction`` (a dict like
+    the natural values ``theta``): ``|J d - (r(theta + h d) - r(theta - h d)) / 2h| / |J d|``,
+    and ``|J d|`` (the relative mismatch is inf where ``J d`` is 0)."""
+    f = jax.jit(lambda t: residuals(problem, t))
+    jd = jax.jit(lambda t, d: jax.jvp(lambda x: residuals(problem, x), (t,), (d,))[1])(theta, direction)
+    step = lambda sign: {n: theta[n] + sign * h * direction[n] for n in theta}  # noqa: E731
+    fd = (np.asarray(f(step(1.0)), np.float64) - np.asarray(f(step(-1.0)), np.float64)) / (2 * h)
+    jd = np.asarray(jd, np.float64)
+    norm = float(np.linalg.norm(jd))
+    return (float(np.linalg.norm(jd - fd)) / norm if norm > 0 else math.inf), norm
 
 
 def check_vertices_memory(scene: Scene, n_residuals: int) -> None:
@@ -471,19 +496,9 @@ def setup(
     return Setup(problem, init, tf, colour_mask, rotation0, mat_names, silhouette_weight)
 
 
-def fit_geometry(
-    scene: Scene,
-    target,
-    names,
-    solver,
-    mask=None,
-    silhouette=None,
-    silhouette_weight: float = 1.0,
-    smoothness: float = 1.0,
-    max_steps: int = 256,
-    blurs=BLURS,
-):
-    """`difflight.fit` for a fit that moves geometry (`moves_geometry`); its arguments as there.
+def fit_geometry(scene: Scene, target, names, solver, *, blurs=BLURS, **options):
+    """`difflight.fit` for a fit that moves geometry (`moves_geometry`); its arguments as there
+    (``options``: `setup`'s mask, silhouette, silhouette_weight, smoothness and max_steps).
 
     target: the colour target, or None for a fit from the silhouette alone. silhouette: the
     coverage to fit ((H, W) image or PNG path); None: an RGBA target's alpha, if any.
@@ -501,8 +516,9 @@ def fit_geometry(
 
     t0 = time.perf_counter()
     problem, init, tf, colour_mask, rotation0, mat_names, silhouette_weight = setup(
-        scene, target, names, solver, mask, silhouette, silhouette_weight, smoothness, max_steps
+        scene, target, names, solver, **options
     )
+    max_steps = problem.max_steps
     w, h = scene.size
     u0 = {n: _unconstrained(n, jnp.asarray(v)) for n, v in init.items()}
     steps = 0

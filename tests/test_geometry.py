@@ -138,19 +138,11 @@ def test_continuous_image_is_the_render_where_no_edge_is_near(config):
 
 
 def _directional_check(problem, names, h, seed=0):
-    """||J d - central difference|| / ||J d|| along a random direction d of the natural values,
-    for the residuals with no blur."""
+    """`geometry_fit.jacobian_check` along a random direction of the natural values."""
     theta = _theta(problem, names)
-    f = jax.jit(lambda t: GF.residuals(problem, t))
     rng = np.random.default_rng(seed)
     d = {n: jnp.asarray(rng.normal(size=np.shape(v)) * _unit(n), jnp.float32) for n, v in theta.items()}
-    jd = jax.jit(lambda t, d: jax.jvp(lambda x: GF.residuals(problem, x), (t,), (d,))[1])(theta, d)
-    plus = f({n: theta[n] + h * d[n] for n in theta})
-    minus = f({n: theta[n] - h * d[n] for n in theta})
-    fd = (plus - minus) / (2 * h)
-    jd = np.asarray(jd, np.float64)
-    norm = float(np.linalg.norm(jd))
-    return (float(np.linalg.norm(jd - np.asarray(fd))) / norm if norm > 0 else np.inf), norm
+    return GF.jacobian_check(problem, theta, d, h)
 
 
 def _unit(name):
@@ -167,13 +159,9 @@ def test_jacobian_follows_finite_differences_of_the_residual(config):
     term does not cover."""
     scene = _scene(*config)
     names = ["translate", "rotate", "camera_eye", "fovy"]
-    rel_with, norm = _directional_check(_problem(scene, names), names, 1.0)
-    real = C._pair_blend
-    C._pair_blend = lambda *a: tuple(jnp.zeros_like(x) for x in real(*a))
-    try:
-        rel_without, _ = _directional_check(_problem(scene, names), names, 1.0)
-    finally:
-        C._pair_blend = real
+    p = _problem(scene, names)
+    rel_with, norm = _directional_check(p, names, 1.0)
+    rel_without, _ = _directional_check(dataclasses.replace(p, edges=False), names, 1.0)
     assert norm > 0
     assert rel_with < rel_without, (rel_with, rel_without)
     if config[1] != "flat" and config[0] != "toon":
