@@ -415,7 +415,7 @@ def fit(
         (``optx.BFGS(...)``, which minimises half the mean of the squared residuals).
     mask: (H, W) bool, the pixels to fit (with an RGBA target's alpha); None: all.
     starts: how many starts; above 1, a multi-start from spread initial values (the first start
-        is the scene's values), keeping the lowest loss.
+        is the scene's values), keeping the lowest loss (a fit that moves geometry: 1).
     max_steps: the solver's step limit per start.
     rtol, atol: the named solver's relative and absolute tolerances (optimistix's); unused with
         an instance, which has its own.
@@ -436,6 +436,8 @@ def fit(
     if isinstance(fit, str):
         fit = [fit]
     if moves_geometry(fit):
+        if starts != 1:
+            raise InputError(f"starts: a fit that moves geometry runs one start, from the scene's values; got {starts}")
         if solver.minimiser:
             raise InputError(  # the type's name: an optimistix solver's repr runs over several lines
                 f"solver: a fit that moves geometry expects a least-squares solver, got {type(solver.optx).__name__}"

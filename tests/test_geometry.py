@@ -347,6 +347,8 @@ def test_pose_names_and_bad_input():
         dl.fit(scene, target, fit=["translate", "colour"])
     with pytest.raises(InputError, match="solver: a fit that moves geometry expects a least-squares solver"):
         dl.fit(scene, target, fit=["translate"], solver="bfgs")
+    with pytest.raises(InputError, match="starts: a fit that moves geometry runs one start"):
+        dl.fit(scene, target, fit=["translate"], starts=3)
     with pytest.raises(InputError, match="vertices of a mesh of"):
         GF.check_vertices_memory(dataclasses.replace(scene, size=(4096, 4096)), 4096 * 4096 * 4)
     with pytest.raises(InputError, match="fovy_deg"):
