@@ -28,6 +28,7 @@ from . import geometry as geo
 from .continuous import adjacency, continuous_image, visible_triangles
 from .errors import InputError
 from .fp32 import normalize
+from .image import read_png
 from .memory import available_bytes
 from .parameters import BOUNDS, from_unconstrained, to_unconstrained
 from .pipeline import params_of
@@ -179,8 +180,12 @@ def residuals(problem: GeometryProblem, theta: dict):
     return jnp.concatenate(parts)
 
 
+# geometry solved as it is: positions, offsets and the tangent rotation vector
+_FREE = ("translate", "rotate", "camera_eye", "camera_target", "vertices")
+
+
 def _natural(name: str, u):
-    if name in ("translate", "rotate", "camera_eye", "camera_target", "vertices"):
+    if name in _FREE:
         return u
     if name == "scale":
         return jnp.exp(u)
@@ -190,7 +195,7 @@ def _natural(name: str, u):
 
 
 def _unconstrained(name: str, x):
-    if name in ("translate", "rotate", "camera_eye", "camera_target", "vertices"):
+    if name in _FREE:
         return x
     if name == "scale":
         return jnp.log(x)
@@ -254,8 +259,6 @@ def check_vertices_memory(scene: Scene, n_residuals: int) -> None:
 def silhouette_of(scene: Scene, target_rgba: np.ndarray | None, silhouette) -> np.ndarray | None:
     """The silhouette target (H, W) float32 in [0, 1], top row first: ``silhouette`` (an image or
     PNG path; nonzero or its grey level is coverage), else an RGBA target's alpha, else None."""
-    from .image import read_png
-
     if silhouette is None:
         if target_rgba is not None and target_rgba.ndim == 3 and target_rgba.shape[-1] == 4:
             a = target_rgba[..., 3]
@@ -415,8 +418,8 @@ def setup(
     w, h = scene.size
     raw = None
     if target is not None:
-        raw = np.asarray(target) if not isinstance(target, str) else None
-        tf, m = target_and_mask(scene, target, None)
+        raw = read_png(target) if isinstance(target, str) else np.asarray(target)  # read once
+        tf, _ = target_and_mask(scene, raw, None)
         if mask is not None:
             mk = np.asarray(mask)
             if mk.shape != (h, w):
@@ -424,10 +427,6 @@ def setup(
             colour_mask = mk.astype(np.float32)
         else:
             colour_mask = np.ones((h, w), np.float32)  # the background is part of the fit
-        if isinstance(target, str):
-            from .image import read_png
-
-            raw = read_png(target)
     else:
         tf, colour_mask = np.zeros((h, w, 3), np.float32), np.zeros((h, w), np.float32)
     sil = silhouette_of(scene, raw, silhouette)
