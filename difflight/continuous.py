@@ -15,11 +15,14 @@ needs a residual that moves as its Jacobian says; this module makes that residua
   edge-on triangles), the interpolated eye-space position and normal, and the reflection model.
 * **Visibility**: where two neighbouring pixels show different surfaces (a silhouette against
   the background, or a part of the mesh in front of another; not two triangles that share a
-  vertex), the front surface's edge crosses the segment between the pixel centres at ``t`` in
-  [0, 1]; the nearer pixel takes ``max(0, 1/2 - t)`` of the other's colour (a box filter of one
-  pixel across the edge), counted along the axis the edge is more perpendicular to. A pixel's
-  value then changes continuously as an edge crosses its centre, and the edge's position, a
-  smooth function of its vertices, carries the gradient.
+  vertex), the edge between them crosses the segment between the pixel centres at ``t`` in
+  [0, 1]: the front surface's boundary or fold edge, found by a walk over the mesh, or, where
+  two surfaces pass through each other, the line where their depths cross. The nearer pixel
+  takes ``max(0, 1/2 - t)`` of the other surface's colour at its own centre (a box filter of
+  one pixel across the edge), the horizontal and vertical pairs sharing the edge by the
+  squares of its normal's components. A pixel's value then changes continuously as an edge
+  crosses its centre or turns, and the edge's position, a smooth function of its vertices,
+  carries the gradient.
 
 The image a user reads is never this one: `difflight.render` stays the GL-exact image.
 """
@@ -48,9 +51,11 @@ def _host(clip, faces, width, height):
 def visible_triangles(clip, faces, width: int, height: int):
     """(H, W) int32, GL row order: the triangle the GL rasterization shows at each pixel of the
     clip-space positions ``clip`` (V, 4), -1 for the background, with the triangles that face
-    away from the eye culled (on a closed mesh they show only in slivers along its outline,
-    where a pixel would flip between the two sides of a fold); in a traced computation, a host
-    callback to `difflight.raster.rasterize` (not differentiated)."""
+    away from the eye culled: on a closed mesh they show only in slivers along its outline,
+    where a pixel would flip between the two sides of a fold. (An open mesh, the teapot, shows
+    them through its openings too; there the continuous image shows what lies behind, and the
+    exact refinement of `difflight.geometry_fit.refine_exact` reads GL's image.) In a traced
+    computation, a host callback to `difflight.raster.rasterize` (not differentiated)."""
     clip = jax.lax.stop_gradient(clip)
     out = jax.ShapeDtypeStruct((height, width), jnp.int32)
     return jax.pure_callback(lambda c, f: _host(c, f, width, height), out, clip, faces, vmap_method="sequential")
@@ -81,12 +86,14 @@ def _safe_div(a, b):
     return jnp.where(ok, a / jnp.where(ok, b, 1.0), 0.0)
 
 
-def surface_colors(config, faces, ids, e, eye_pos, eye_nrm, light_matrix, params, background):
-    """(H, W, 3) the colour of each pixel's triangle at its centre (clamped to [0, 1]), the
-    background where none; GL row order."""
+def surface_colors(config, faces, ids, e, eye_pos, eye_nrm, light_matrix, params, background, X=None, Y=None):
+    """(..., 3) the colour of triangle ``ids`` (...) at the NDC points ``X``, ``Y`` (...; None:
+    ``ids`` is (H, W) and the points its pixel centres, GL row order), at the nearest point of
+    the triangle where the point lies outside it, clamped to [0, 1]; the background where
+    ``ids`` is -1."""
     model, interp, light = config
-    h, w = ids.shape
-    X, Y = _ndc(w, h)
+    if X is None:
+        X, Y = _ndc(ids.shape[1], ids.shape[0])
     t = jnp.maximum(ids, 0)
     a = _eval(e[t], X, Y)
     lam = _safe_div(a, jnp.sum(a, axis=-1, keepdims=True))  # perspective-correct barycentrics
@@ -194,7 +201,7 @@ def _crossing(e, tri, k, Xs, Ys, Xe, Ye):
     return jnp.where(ok, a_s / jnp.where(ok, a_s - a_e, 1.0), 0.0), ek
 
 
-def _pair_blend(ids, adj, wf, cw, e, zc, rgba, axis: int):
+def _pair_blend(ids, adj, wf, cw, e, zc, rgba, shade, axis: int):
     """The box filter across the visibility edges between each pixel and its next neighbour
     along ``axis`` (1: the pixel to the right, 0: the one above): (what the first of each pair
     gains, what the second gains), each (H', W', 4)."""
@@ -203,15 +210,23 @@ def _pair_blend(ids, adj, wf, cw, e, zc, rgba, axis: int):
     lo = (slice(None), slice(0, w - 1)) if axis == 1 else (slice(0, h - 1), slice(None))
     hi = (slice(None), slice(1, w)) if axis == 1 else (slice(1, h), slice(None))
     A, B = ids[lo], ids[hi]
-    ta, tb = jnp.maximum(A, 0), jnp.maximum(B, 0)
     Xp, Yp, Xq, Yq = X[lo], Y[lo], X[hi], Y[hi]
+    shape = A.shape
     sg = jax.lax.stop_gradient
     es, wc = sg(e), sg(cw[..., 2])
     orient = jnp.sign(jnp.sum(es[:, 0] * sg(cw)[:, 0], axis=-1))
     differ = A != B
-    # the surface whose edge it is: the one the segment leaves by a silhouette; else the nearer
     lev_a, tri_a, k_a = _walk(es, orient, adj, wf, jnp.where(differ, A, -1), B, Xp, Yp, Xq, Yq)
     lev_b, tri_b, k_b = _walk(es, orient, adj, wf, jnp.where(differ, B, -1), A, Xq, Yq, Xp, Yp)
+    # the pairs an edge lies between (an outline's worth, or fewer), compacted
+    active = (differ & (jnp.maximum(lev_a, lev_b) > 0)).reshape(-1)
+    n = active.shape[0]
+    idx = jnp.nonzero(active, size=min(n, 8 * (h + w)), fill_value=n)[0]
+    take = lambda a: jnp.take(a.reshape((n,) + a.shape[len(shape) :]), idx, axis=0, mode="clip")  # noqa: E731
+    A, B, lev_a, lev_b, tri_a, tri_b, k_a, k_b = map(take, (A, B, lev_a, lev_b, tri_a, tri_b, k_a, k_b))
+    Xp, Yp, Xq, Yq, cp, cq = map(take, (Xp, Yp, Xq, Yq, rgba[lo], rgba[hi]))
+    ta, tb = jnp.maximum(A, 0), jnp.maximum(B, 0)
+    # the surface whose edge it is: the one the segment leaves by a silhouette; else the nearer
     zA = _depth(es[ta], zc[ta], wc[ta], Xp, Yp) + _depth(es[ta], zc[ta], wc[ta], Xq, Yq)
     zB = _depth(es[tb], zc[tb], wc[tb], Xp, Yp) + _depth(es[tb], zc[tb], wc[tb], Xq, Yq)
     front_a = (lev_a > lev_b) | ((lev_a == lev_b) & (zA < zB))
@@ -220,14 +235,28 @@ def _pair_blend(ids, adj, wf, cw, e, zc, rgba, axis: int):
     Xe, Ye = jnp.where(front_a, Xq, Xp), jnp.where(front_a, Yq, Yp)
     s, ek = _crossing(e, tri, k, Xs, Ys, Xe, Ye)
     t = jnp.clip(jnp.where(front_a, s, 1.0 - s), 0.0, 1.0)
-    # the edge's normal in pixels: counted on the axis it points along more
-    nx, ny = jnp.abs(sg(ek[..., 0])) / w, jnp.abs(sg(ek[..., 1])) / h
-    along = (nx >= ny) if axis == 1 else (ny > nx)
-    active = differ & (jnp.maximum(lev_a, lev_b) > 0) & along
-    cp, cq = rgba[lo], rgba[hi]
-    gain_p = jnp.where(active, jnp.maximum(0.5 - t, 0.0), 0.0)[..., None] * (cq - cp)
-    gain_q = jnp.where(active, jnp.maximum(t - 0.5, 0.0), 0.0)[..., None] * (cp - cq)
-    return gain_p, gain_q
+    nx, ny = jnp.abs(sg(ek[..., 0])) / w, jnp.abs(sg(ek[..., 1])) / h  # the edge's normal, in pixels
+    # two surfaces that go on past each other's pixel and swap depth order between the pixels
+    # intersect: their edge is where the two planes' depths cross (no mesh edge is there)
+    tb_p, ta_q = jnp.maximum(tri_b, 0), jnp.maximum(tri_a, 0)
+    dp = _depth(e[ta], zc[ta], cw[ta, ..., 2], Xp, Yp) - _depth(e[tb_p], zc[tb_p], cw[tb_p, ..., 2], Xp, Yp)
+    dq = _depth(e[ta_q], zc[ta_q], cw[ta_q, ..., 2], Xq, Yq) - _depth(e[tb], zc[tb], cw[tb, ..., 2], Xq, Yq)
+    meet = (A >= 0) & (B >= 0) & (lev_a == 1) & (lev_b == 1) & (sg(dp) * sg(dq) < 0)
+    t = jnp.where(meet, jnp.clip(_safe_div(dp, dp - dq), 0.0, 1.0), t)
+    dd = lambda X, Y: _depth(es[ta], zc[ta], wc[ta], X, Y) - _depth(es[tb_p], zc[tb_p], wc[tb_p], X, Y)  # noqa: E731
+    d0 = sg(dd(Xp, Yp))
+    nx = jnp.where(meet, jnp.abs(sg(dd(Xp + 2.0 / w, Yp)) - d0), nx)
+    ny = jnp.where(meet, jnp.abs(sg(dd(Xp, Yp + 2.0 / h)) - d0), ny)
+    # each axis's pairs carry the edge by the square of its normal's share: both axes' box
+    # filters give the edge's area exactly, and the share moves continuously as the edge turns
+    along = _safe_div(nx * nx if axis == 1 else ny * ny, nx * nx + ny * ny)
+    # what covers the rest of each pixel's box: the other surface at this pixel's centre (its
+    # walk ends on the triangle that reaches here, or at its own edge), so that the value goes
+    # on continuously when the GL rasterization hands the pixel to the other surface
+    gain_p = (along * jnp.maximum(0.5 - t, 0.0))[..., None] * (shade(tri_b, Xp, Yp) - cp)
+    gain_q = (along * jnp.maximum(t - 0.5, 0.0))[..., None] * (shade(tri_a, Xq, Yq) - cq)
+    put = lambda g: jnp.zeros((n, 4), g.dtype).at[idx].set(g, mode="drop").reshape(shape + (4,))  # noqa: E731
+    return put(gain_p), put(gain_q)
 
 
 def continuous_image(
@@ -243,11 +272,15 @@ def continuous_image(
     """
     e = edge_functions(clip, faces)
     zc, cw = clip[faces][..., 2], clip[faces][..., jnp.array([0, 1, 3])]
-    rgb = surface_colors(config, faces, ids, e, eye_pos, eye_nrm, light_matrix, params, background)
-    rgba = jnp.concatenate([rgb, (ids >= 0).astype(rgb.dtype)[..., None]], axis=-1)
+
+    def shade(tri, X=None, Y=None):  # colour and coverage
+        rgb = surface_colors(config, faces, tri, e, eye_pos, eye_nrm, light_matrix, params, background, X, Y)
+        return jnp.concatenate([rgb, (tri >= 0).astype(rgb.dtype)[..., None]], axis=-1)
+
+    rgba = shade(ids)
     out = rgba
     for axis in (1, 0) if edges else ():
-        gp, gq = _pair_blend(ids, adj, wf, cw, e, zc, rgba, axis)
+        gp, gq = _pair_blend(ids, adj, wf, cw, e, zc, rgba, shade, axis)
         pad_p = ((0, 0), (0, 1), (0, 0)) if axis == 1 else ((0, 1), (0, 0), (0, 0))
         pad_q = ((0, 0), (1, 0), (0, 0)) if axis == 1 else ((1, 0), (0, 0), (0, 0))
         out = out + jnp.pad(gp, pad_p) + jnp.pad(gq, pad_q)

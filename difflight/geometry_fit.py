@@ -31,7 +31,7 @@ from .fp32 import normalize
 from .image import read_png
 from .memory import available_bytes
 from .parameters import BOUNDS, from_unconstrained, to_unconstrained
-from .pipeline import params_of
+from .pipeline import coverage, params_of, render_unorm8
 from .scene import Scene, ShadingConfig
 
 
@@ -146,7 +146,8 @@ def images(problem: GeometryProblem, theta: dict):
 
 
 BLUR_RADIUS = 8  # taps each side of the residual's Gaussian blur
-BLURS = (4.0, 2.0, 1.0, 0.0)  # the solve's levels: a wide basin first, then the sharp image
+BLURS = (4.0, 2.0)  # the continuous solve's levels: a wide basin first, then a sharper one
+EXACT_BLURS = (4.0, 2.0, 1.0)  # then `refine_exact`'s, on the GL-exact image
 
 
 def gaussian_blur(img, sigma):
@@ -166,18 +167,41 @@ def gaussian_blur(img, sigma):
     return img
 
 
-def residuals(problem: GeometryProblem, theta: dict):
-    """Colour, silhouette and smoothness residuals, one vector; the images blurred by
-    ``problem.blur`` (a wide basin for the first levels of the solve)."""
-    rgb, alpha = images(problem, theta)
-    wc, ws, wl = (jnp.sqrt(problem.weights[k]) for k in range(3))
+def image_residuals(problem: GeometryProblem, rgb, alpha):
+    """The colour and silhouette residuals of the images ``rgb`` (H, W, 3) and ``alpha`` (H, W)
+    against the problem's targets, blurred by ``problem.blur``, weighted, one vector."""
+    wc, ws = jnp.sqrt(problem.weights[0]), jnp.sqrt(problem.weights[1])
     colour = (rgb - problem.target) * problem.mask[..., None]
     diff = jnp.concatenate([colour, (alpha - problem.silhouette)[..., None]], -1)
     diff = gaussian_blur(diff, problem.blur)
-    parts = [(wc * diff[..., :3]).reshape(-1), (ws * diff[..., 3]).reshape(-1)]
-    if "vertices" in theta:
-        parts.append((wl * (problem.laplacian @ theta["vertices"])).reshape(-1))
-    return jnp.concatenate(parts)
+    return jnp.concatenate([(wc * diff[..., :3]).reshape(-1), (ws * diff[..., 3]).reshape(-1)])
+
+
+def residuals(problem: GeometryProblem, theta: dict):
+    """Colour, silhouette and smoothness residuals of the continuous image, one vector; the
+    images blurred by ``problem.blur`` (a wide basin for the first levels of the solve)."""
+    r = image_residuals(problem, *images(problem, theta))
+    if "vertices" not in theta:
+        return r
+    return jnp.concatenate([r, (jnp.sqrt(problem.weights[2]) * (problem.laplacian @ theta["vertices"])).reshape(-1)])
+
+
+_exact_residuals = eqx.filter_jit(image_residuals)
+
+
+def exact_residuals(problem: GeometryProblem, scene: Scene, rotation0, natural: dict):
+    """`image_residuals` of the GL-exact image (`difflight.render_unorm8`, and its coverage where
+    the silhouette counts) of ``scene`` at the natural values ``natural``: float64 (n,), or None
+    where they leave the scene's domain (a scale or fovy out of range)."""
+    if ("scale" in natural and not float(natural["scale"]) > 0) or (
+        "fovy" in natural and not 0 < float(natural["fovy"]) < _FOVY_MAX
+    ):
+        return None
+    fitted = fitted_scene(scene, _reported(scene, rotation0, natural))
+    rgb = render_unorm8(fitted).astype(np.float32) / 255.0
+    counted = float(problem.weights[1]) > 0
+    alpha = coverage(fitted).astype(np.float32) if counted else np.zeros(rgb.shape[:2], np.float32)
+    return np.asarray(_exact_residuals(problem, jnp.asarray(rgb), jnp.asarray(alpha)), np.float64)
 
 
 # geometry solved as it is: positions, offsets and the tangent rotation vector
@@ -242,6 +266,47 @@ def jacobian_check(problem: GeometryProblem, theta: dict, direction: dict, h: fl
     jd = np.asarray(jd, np.float64)
     norm = float(np.linalg.norm(jd))
     return (float(np.linalg.norm(jd - fd)) / norm if norm > 0 else math.inf), norm
+
+
+def refine_exact(problem: GeometryProblem, scene: Scene, rotation0, natural: dict, blurs, max_steps: int, on_step=None):
+    """Levenberg-Marquardt on the GL-exact image's residuals (`exact_residuals`) with the
+    continuous image's Jacobian, over the geometry names other than vertices, at each residual
+    blur of ``blurs``: a step is taken where the exact image's blurred loss goes down. At the
+    pose that drew a GL target the residual is zero, so the continuous image's own errors do
+    not move the optimum. on_step: called with the natural values after each step taken.
+    Returns (natural, steps: the Jacobians computed)."""
+    free = [n for n in problem.names if n in GEOMETRY_NAMES and n != "vertices"]
+    natural = {n: jnp.asarray(v) for n, v in natural.items()}
+    steps = 0
+    for sigma in blurs:
+        p = dataclasses.replace(problem, blur=jnp.float32(sigma))
+        r = exact_residuals(p, scene, rotation0, natural)
+        f, lam = float(r @ r), 1e-3
+        while steps < max_steps:
+            _, jac = _jacobian(p, natural)
+            steps += 1
+            J = np.concatenate([np.asarray(jac[n], np.float64) for n in free], 1)
+            a, g = J.T @ J, J.T @ r
+            damp = np.diag(np.maximum(np.diag(a), 1e-12 * max(float(np.max(np.diag(a))), 1e-30)))
+            sizes = np.cumsum([0] + [int(np.size(natural[n])) for n in free])
+            taken = False
+            while lam <= 1e6 and not taken:
+                d = -np.linalg.solve(a + lam * damp, g)
+                cand = dict(natural)
+                for n, i, j in zip(free, sizes[:-1], sizes[1:]):
+                    cand[n] = natural[n] + jnp.asarray(d[i:j].reshape(np.shape(natural[n])), jnp.float32)
+                rc = exact_residuals(p, scene, rotation0, cand)
+                fc = float(rc @ rc) if rc is not None else math.inf
+                if fc < f:
+                    taken, small = True, f - fc <= 1e-7 * f
+                    natural, r, f, lam = cand, rc, fc, max(lam / 3.0, 1e-7)
+                    if on_step is not None:
+                        on_step(natural)
+                else:
+                    lam *= 4.0
+            if not taken or small:
+                break
+    return natural, steps
 
 
 def check_vertices_memory(scene: Scene, n_residuals: int) -> None:
@@ -495,7 +560,7 @@ def setup(
     return Setup(problem, init, tf, colour_mask, rotation0, mat_names, silhouette_weight)
 
 
-def fit_geometry(scene: Scene, target, names, solver, *, blurs=BLURS, **options):
+def fit_geometry(scene: Scene, target, names, solver, *, blurs=BLURS, exact_blurs=EXACT_BLURS, on_step=None, **options):
     """`difflight.fit` for a fit that moves geometry (`moves_geometry`); its arguments as there
     (``options``: `setup`'s mask, silhouette, silhouette_weight, smoothness and max_steps).
 
@@ -506,8 +571,9 @@ def fit_geometry(scene: Scene, target, names, solver, *, blurs=BLURS, **options)
     shading (`difflight.fitting.fit`). ``loss`` is the mean squared error of ``image``, the
     render of the fitted scene, over the fitted pixels (of the continuous silhouette residual
     for a fit from a silhouette alone). smoothness: the weight
-    of the Laplacian term of a vertex fit. blurs: the solve's levels, the residual's Gaussian
-    blur in pixels at each, ending at 0 (`BLURS`).
+    of the Laplacian term of a vertex fit. blurs: the continuous solve's levels, the residual's
+    Gaussian blur in pixels at each (`BLURS`); exact_blurs: `refine_exact`'s levels after it
+    (`EXACT_BLURS`; not for a vertex fit; () leaves it out); on_step: `refine_exact`'s.
     """
     from .fitting import FitResult
     from .fitting import fit as material_fit
@@ -526,9 +592,15 @@ def fit_geometry(scene: Scene, target, names, solver, *, blurs=BLURS, **options)
         natural, result, level_steps = _solve(problem, u0)
         u0 = {n: _unconstrained(n, v) for n, v in natural.items()}
         steps += int(level_steps)
+    if exact_blurs and "vertices" not in problem.names:
+        natural, exact_steps = refine_exact(problem, scene, rotation0, natural, exact_blurs, max_steps, on_step)
+        steps += exact_steps
     natural = {n: np.asarray(v) for n, v in natural.items()}
+    # the standard errors: the continuous image's Jacobian, the exact image's residuals, unblurred
+    problem = dataclasses.replace(problem, blur=jnp.float32(0.0))
     r, jac = _jacobian(problem, {n: jnp.asarray(v) for n, v in natural.items()})
-    r = np.asarray(r, np.float64)
+    exact = exact_residuals(problem, scene, rotation0, natural) if "vertices" not in problem.names else None
+    r = np.asarray(r, np.float64) if exact is None else exact
     rss = float(r @ r)
     n_obs = int(colour_mask.sum()) * 3 + (h * w if silhouette_weight > 0 else 0)
     stderr = _standard_errors(problem.names, natural, jac, rss, n_obs, rotation0)

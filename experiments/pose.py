@@ -148,9 +148,13 @@ def mitsuba_line() -> str:
 
 def pose_history(scene: dl.Scene, target, fit, truth: dl.Scene):
     """One fit with a verbose LM solver: the result and the rotation error (degrees) after each
-    solver step, over all the blur levels in turn, with the step where each level starts."""
+    solver step, over the continuous blur levels and then the exact refinement
+    (`difflight.geometry_fit.refine_exact`), with the step where each level starts."""
     import jax
     import optimistix as optx
+
+    from difflight.fitting import solver_of
+    from difflight.geometry_fit import fit_geometry
 
     rows: list = []
 
@@ -160,8 +164,9 @@ def pose_history(scene: dl.Scene, target, fit, truth: dl.Scene):
     def verbose(**kw):
         jax.debug.callback(record, kw["num_steps"][1], kw["y_last_accepted_step"][1]["rotate"], ordered=True)
 
-    solver = optx.LevenbergMarquardt(rtol=1e-4, atol=1e-6, verbose=verbose)
-    res = dl.fit(scene, target, fit=fit, solver=solver)
+    exact: list = []
+    solver = solver_of(optx.LevenbergMarquardt(rtol=1e-4, atol=1e-6, verbose=verbose), 1e-4, 1e-6)
+    res = fit_geometry(scene, target, fit, solver, on_step=lambda nat: exact.append(np.asarray(nat["rotate"])))
     r0, r_true = geo.euler_matrix(scene.rotate_deg), geo.euler_matrix(truth.rotate_deg)
     errs, level_starts, last = [], [], None
     for step, w in rows:
@@ -169,6 +174,8 @@ def pose_history(scene: dl.Scene, target, fit, truth: dl.Scene):
             level_starts.append(len(errs))
         last = step
         errs.append(geo.rotation_angle_deg(_rotation(w, r0), r_true))
+    level_starts.append(len(errs))
+    errs += [geo.rotation_angle_deg(_rotation(w, r0), r_true) for w in exact]
     errs.append(errors(res, truth)["rot"])
     return res, errs, level_starts
 
@@ -203,7 +210,7 @@ def figure(path: str, mesh_name: str, size: int, angle: float, shift: float, fit
     ax.semilogy(np.arange(len(errs)), np.maximum(errs, 1e-4), lw=1.2)
     for s in level_starts[1:]:
         ax.axvline(s, color="0.7", lw=0.8, ls="--")
-    ax.set_xlabel("solver step (dashed: next blur level)", fontsize=8)
+    ax.set_xlabel("solver step (dashed: next blur level; last: exact refinement)", fontsize=8)
     ax.set_ylabel("rotation error (deg)", fontsize=8)
     ax.tick_params(labelsize=7)
     ax.set_title(f"{mesh_name} {size}x{size}: {errs[0]:.1f} -> {errs[-1]:.3f} deg", fontsize=9)
