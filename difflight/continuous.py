@@ -129,7 +129,7 @@ WALK = 64  # the most triangles a walk along one pixel pair's segment crosses (m
 SHORT_WALK = 4  # the steps every pair's walk takes before the pairs still walking are compacted
 
 
-def _walk(e, orient, adj, wf, start_tri, end_tri, Xs, Ys, Xe, Ye):
+def _walk(e, orient, adj, wf, start_tri, end_tri, Xs, Ys, Xe, Ye, steps: int = WALK):
     """From ``start_tri`` at the start point towards the end point (NDC, each (...)), across
     shared edges while the next triangle faces the same way: the edge by which the segment
     leaves the start's surface. orient (F,): the sign of each triangle's ``det(c0, c1, c2)``,
@@ -142,7 +142,8 @@ def _walk(e, orient, adj, wf, start_tri, end_tri, Xs, Ys, Xe, Ye):
     shows the background or another surface (the continuous edge lies within the rounding of
     the GL rasterization's snapped one: the edge is the one just beyond the end); 0 where the
     surface goes on to the end pixel's triangle, or the walk is longer than `WALK`. tri, edge:
-    the triangle and its edge (index k of `edge_functions`) at levels 1 and 2."""
+    the triangle and its edge (index k of `edge_functions`) at levels 1 and 2. steps: the most
+    triangles a walk crosses (1: the start triangle's own edges only, as nvdiffrast's)."""
     shape = start_tri.shape
     data = tuple(a.reshape(-1) for a in (end_tri, Xs, Ys, Xe, Ye))
 
@@ -172,7 +173,11 @@ def _walk(e, orient, adj, wf, start_tri, end_tri, Xs, Ys, Xe, Ye):
     state = (flat, flat >= 0, z, z)
     # most walks end within a few triangles (two, between neighbours of one surface): those
     # steps over every pair, then the rest over the pairs still walking (an outline's), compacted
-    state = jax.lax.fori_loop(0, SHORT_WALK, lambda _, st: step(st, data), state)
+    state = jax.lax.fori_loop(0, min(steps, SHORT_WALK), lambda _, st: step(st, data), state)
+    if steps <= SHORT_WALK:
+        cur, going, level, edge = state
+        level = jnp.where(going, 0, level)
+        return level.reshape(shape), cur.reshape(shape), edge.reshape(shape)
     n = flat.shape[0]
     room = min(n, 8 * sum(shape))  # an outline crosses about this many pairs, or fewer
     idx = jnp.nonzero(state[1], size=room, fill_value=n)[0]
@@ -184,7 +189,7 @@ def _walk(e, orient, adj, wf, start_tri, end_tri, Xs, Ys, Xe, Ye):
         i, st = st
         return i + 1, step(st, tuple(take(a) for a in data))
 
-    _, sub = jax.lax.while_loop(lambda st: (st[0] < WALK - SHORT_WALK) & jnp.any(st[1][1]), more, (0, sub))
+    _, sub = jax.lax.while_loop(lambda st: (st[0] < steps - SHORT_WALK) & jnp.any(st[1][1]), more, (0, sub))
     cur, going, level, edge = (a.at[idx].set(b, mode="drop") for a, b in zip(state, sub))
     # a walk that did not fit in the room, or is longer than WALK, found no edge
     level = jnp.where(going, 0, level)
@@ -201,10 +206,12 @@ def _crossing(e, tri, k, Xs, Ys, Xe, Ye):
     return jnp.where(ok, a_s / jnp.where(ok, a_s - a_e, 1.0), 0.0), ek
 
 
-def _pair_blend(ids, adj, wf, cw, e, zc, rgba, shade, axis: int):
+def _pair_blend(ids, adj, wf, cw, e, zc, rgba, shade, axis: int, nvdiffrast: bool = False):
     """The box filter across the visibility edges between each pixel and its next neighbour
     along ``axis`` (1: the pixel to the right, 0: the one above): (what the first of each pair
-    gains, what the second gains), each (H', W', 4)."""
+    gains, what the second gains), each (H', W', 4). nvdiffrast: the baseline of nvdiffrast's
+    ``antialias`` instead (the edge one of the pixel's own triangle's, on the axis it is more
+    perpendicular to, towards the neighbour pixel's colour; no intersection edges)."""
     h, w = ids.shape
     X, Y = _ndc(w, h)
     lo = (slice(None), slice(0, w - 1)) if axis == 1 else (slice(0, h - 1), slice(None))
@@ -216,8 +223,9 @@ def _pair_blend(ids, adj, wf, cw, e, zc, rgba, shade, axis: int):
     es, wc = sg(e), sg(cw[..., 2])
     orient = jnp.sign(jnp.sum(es[:, 0] * sg(cw)[:, 0], axis=-1))
     differ = A != B
-    lev_a, tri_a, k_a = _walk(es, orient, adj, wf, jnp.where(differ, A, -1), B, Xp, Yp, Xq, Yq)
-    lev_b, tri_b, k_b = _walk(es, orient, adj, wf, jnp.where(differ, B, -1), A, Xq, Yq, Xp, Yp)
+    steps = 1 if nvdiffrast else WALK
+    lev_a, tri_a, k_a = _walk(es, orient, adj, wf, jnp.where(differ, A, -1), B, Xp, Yp, Xq, Yq, steps)
+    lev_b, tri_b, k_b = _walk(es, orient, adj, wf, jnp.where(differ, B, -1), A, Xq, Yq, Xp, Yp, steps)
     # the pairs an edge lies between (an outline's worth, or fewer), compacted
     active = (differ & (jnp.maximum(lev_a, lev_b) > 0)).reshape(-1)
     n = active.shape[0]
@@ -241,7 +249,7 @@ def _pair_blend(ids, adj, wf, cw, e, zc, rgba, shade, axis: int):
     tb_p, ta_q = jnp.maximum(tri_b, 0), jnp.maximum(tri_a, 0)
     dp = _depth(e[ta], zc[ta], cw[ta, ..., 2], Xp, Yp) - _depth(e[tb_p], zc[tb_p], cw[tb_p, ..., 2], Xp, Yp)
     dq = _depth(e[ta_q], zc[ta_q], cw[ta_q, ..., 2], Xq, Yq) - _depth(e[tb], zc[tb], cw[tb, ..., 2], Xq, Yq)
-    meet = (A >= 0) & (B >= 0) & (lev_a == 1) & (lev_b == 1) & (sg(dp) * sg(dq) < 0)
+    meet = (A >= 0) & (B >= 0) & (lev_a == 1) & (lev_b == 1) & (sg(dp) * sg(dq) < 0) & (not nvdiffrast)
     t = jnp.where(meet, jnp.clip(_safe_div(dp, dp - dq), 0.0, 1.0), t)
     dd = lambda X, Y: _depth(es[ta], zc[ta], wc[ta], X, Y) - _depth(es[tb_p], zc[tb_p], wc[tb_p], X, Y)  # noqa: E731
     d0 = sg(dd(Xp, Yp))
@@ -250,17 +258,32 @@ def _pair_blend(ids, adj, wf, cw, e, zc, rgba, shade, axis: int):
     # each axis's pairs carry the edge by the square of its normal's share: both axes' box
     # filters give the edge's area exactly, and the share moves continuously as the edge turns
     along = _safe_div(nx * nx if axis == 1 else ny * ny, nx * nx + ny * ny)
+    if nvdiffrast:
+        along = ((nx >= ny) if axis == 1 else (ny > nx)).astype(along.dtype)
     # what covers the rest of each pixel's box: the other surface at this pixel's centre (its
     # walk ends on the triangle that reaches here, or at its own edge), so that the value goes
     # on continuously when the GL rasterization hands the pixel to the other surface
-    gain_p = (along * jnp.maximum(0.5 - t, 0.0))[..., None] * (shade(tri_b, Xp, Yp) - cp)
-    gain_q = (along * jnp.maximum(t - 0.5, 0.0))[..., None] * (shade(tri_a, Xq, Yq) - cq)
+    other_p, other_q = (cq, cp) if nvdiffrast else (shade(tri_b, Xp, Yp), shade(tri_a, Xq, Yq))
+    gain_p = (along * jnp.maximum(0.5 - t, 0.0))[..., None] * (other_p - cp)
+    gain_q = (along * jnp.maximum(t - 0.5, 0.0))[..., None] * (other_q - cq)
     put = lambda g: jnp.zeros((n, 4), g.dtype).at[idx].set(g, mode="drop").reshape(shape + (4,))  # noqa: E731
     return put(gain_p), put(gain_q)
 
 
 def continuous_image(
-    config, faces, adj, wf, ids, clip, eye_pos, eye_nrm, light_matrix, params, background, edges: bool = True
+    config,
+    faces,
+    adj,
+    wf,
+    ids,
+    clip,
+    eye_pos,
+    eye_nrm,
+    light_matrix,
+    params,
+    background,
+    edges: bool = True,
+    nvdiffrast: bool = False,
 ):
     """The continuous image: (H, W, 3) colour and (H, W) alpha (coverage), top row first.
 
@@ -268,7 +291,8 @@ def continuous_image(
     GL rasterization (`visible_triangles`); clip (V, 4), eye_pos (V, 3), eye_nrm (V, 3) the
     vertex stage's positions and unit normals; light_matrix (4, 4) world -> eye; params: the
     material and light (`difflight.params_of`); background (3,). edges: False leaves out the
-    visibility term (the pixels' own colours only: what the edge term adds is measured so).
+    visibility term (the pixels' own colours only: what the edge term adds is measured so);
+    nvdiffrast: an nvdiffrast-style edge term instead, the baseline it is measured against.
     """
     e = edge_functions(clip, faces)
     zc, cw = clip[faces][..., 2], clip[faces][..., jnp.array([0, 1, 3])]
@@ -280,7 +304,7 @@ def continuous_image(
     rgba = shade(ids)
     out = rgba
     for axis in (1, 0) if edges else ():
-        gp, gq = _pair_blend(ids, adj, wf, cw, e, zc, rgba, shade, axis)
+        gp, gq = _pair_blend(ids, adj, wf, cw, e, zc, rgba, shade, axis, nvdiffrast)
         pad_p = ((0, 0), (0, 1), (0, 0)) if axis == 1 else ((0, 1), (0, 0), (0, 0))
         pad_q = ((0, 0), (1, 0), (0, 0)) if axis == 1 else ((1, 0), (0, 0), (0, 0))
         out = out + jnp.pad(gp, pad_p) + jnp.pad(gq, pad_q)

@@ -95,6 +95,7 @@ class GeometryProblem(eqx.Module):
     blur: jax.Array  # () the Gaussian blur of the residual images, in pixels (0: none)
     laplacian: jax.Array  # (V, V), or (0, 0) without a vertex fit
     edges: bool = eqx.field(static=True, default=True)  # the visibility term (`continuous_image`)
+    antialias: str = eqx.field(static=True, default="walk")  # or "nvdiffrast": the baseline
 
 
 def _geometry(problem: GeometryProblem, theta: dict):
@@ -142,9 +143,11 @@ def images(problem: GeometryProblem, theta: dict):
         params,
         problem.background,
         problem.edges,
+        problem.antialias == "nvdiffrast",
     )
 
 
+ANTIALIAS = ("walk", "nvdiffrast")  # the visibility terms `setup` takes
 BLUR_RADIUS = 8  # taps each side of the residual's Gaussian blur
 BLURS = (4.0, 2.0)  # the continuous solve's levels: a wide basin first, then a sharper one
 EXACT_BLURS = (4.0, 2.0, 1.0)  # then `refine_exact`'s, on the GL-exact image
@@ -470,8 +473,13 @@ def setup(
     silhouette_weight: float = 1.0,
     smoothness: float = 1.0,
     max_steps: int = 256,
+    antialias: str = "walk",
 ) -> Setup:
-    """The checked `Setup` of a geometry fit (`fit_geometry`'s arguments); raises `InputError`."""
+    """The checked `Setup` of a geometry fit (`fit_geometry`'s arguments); raises `InputError`.
+    antialias: the visibility term, ``"walk"`` (`difflight.continuous`), or ``"nvdiffrast"``,
+    the baseline of nvdiffrast's ``antialias`` that `experiments.pose` measures it against."""
+    if antialias not in ANTIALIAS:
+        raise InputError(f"antialias: expected one of {', '.join(ANTIALIAS)}, got {antialias!r}")
     from .fitting import target_and_mask
     from .parameters import check_fit_names
 
@@ -554,6 +562,7 @@ def setup(
         weights=jnp.asarray([1.0, silhouette_weight, smoothness], jnp.float32),
         blur=jnp.float32(0.0),
         laplacian=jnp.asarray(lap),
+        antialias=antialias,
     )
     init = {n: init_natural[n] for n in geo_names}
     init.update({n: np.asarray(base[n], np.float32) for n in mat_names})
@@ -562,7 +571,8 @@ def setup(
 
 def fit_geometry(scene: Scene, target, names, solver, *, blurs=BLURS, exact_blurs=EXACT_BLURS, on_step=None, **options):
     """`difflight.fit` for a fit that moves geometry (`moves_geometry`); its arguments as there
-    (``options``: `setup`'s mask, silhouette, silhouette_weight, smoothness and max_steps).
+    (``options``: `setup`'s mask, silhouette, silhouette_weight, smoothness, max_steps and
+    antialias).
 
     target: the colour target, or None for a fit from the silhouette alone. silhouette: the
     coverage to fit ((H, W) image or PNG path); None: an RGBA target's alpha, if any.

@@ -2,7 +2,7 @@
 
     python -m experiments.pose [--quick] [--sizes 128,256] [--angles 5,15,30,45] [--shifts 5,10]
         [--starts 20] [--fit translate,rotate | --fit pose,color,shininess] [--json OUT]
-        [--figure PNG]
+        [--figure PNG] [--antialias nvdiffrast]
 
 For the teapot, the torus and a mesh of this experiment's own (an asymmetric "mallet": a box
 head on an off-centre cylinder handle, built with trimesh), draws the target with the GL driver
@@ -15,7 +15,9 @@ percentile rotation error (degrees) and translation error (% of the object's siz
 torus also the error of its symmetry axis (the rotation about the axis is not determined by any
 image), the median steps and warm seconds, the cold seconds of the first fit of the (mesh,
 size), and the share of starts that converge (``--rot-tol`` degrees and ``--tr-tol`` percent;
-for the torus the axis error stands for the rotation error).
+for the torus the axis error stands for the rotation error). ``--antialias nvdiffrast`` runs
+the same fits with the nvdiffrast-style visibility term (`difflight.geometry_fit.setup`), the
+baseline the walk over the mesh is measured against.
 """
 
 from __future__ import annotations
@@ -219,6 +221,17 @@ def figure(path: str, mesh_name: str, size: int, angle: float, shift: float, fit
     print(f"figure: {path} ({len(errs) - 1} steps, final rotation error {errs[-1]:.4f} deg)")
 
 
+def run_fit(start: dl.Scene, target, fit, antialias: str) -> dl.FitResult:
+    """`difflight.fit`, or with ``antialias="nvdiffrast"`` the same fit (`fit_geometry`, with
+    `difflight.fit`'s solver) with the nvdiffrast-style visibility term."""
+    if antialias == "walk":
+        return dl.fit(start, target, fit=fit)
+    from difflight.fitting import solver_of
+    from difflight.geometry_fit import fit_geometry
+
+    return fit_geometry(start, target, fit, solver_of("lm"), antialias=antialias)
+
+
 def _med(xs):
     return statistics.median(xs) if xs else float("nan")
 
@@ -240,6 +253,12 @@ def main(argv=None) -> int:
     ap.add_argument("--fit", default="translate,rotate", help="what to fit, e.g. pose,color,shininess")
     ap.add_argument("--rot-tol", type=float, default=1.0, help="converged: rotation error below this (degrees)")
     ap.add_argument("--tr-tol", type=float, default=1.0, help="converged: translation error below this (%%)")
+    ap.add_argument(
+        "--antialias",
+        choices=("walk", "nvdiffrast"),
+        default="walk",
+        help="the visibility term: difflight's, or the nvdiffrast-style baseline (geometry_fit.setup)",
+    )
     ap.add_argument("--quick", action="store_true", help="one mesh, 128x128, 2 angles, one shift, 3 starts")
     ap.add_argument("--json", help="also write the rows (and every start's errors) as JSON here")
     ap.add_argument("--figure", help="write a PNG: start, fitted and target renders, rotation error per step")
@@ -253,6 +272,7 @@ def main(argv=None) -> int:
     materials = any(n in ("color", "shininess") for n in fit)
     print(
         f"# pose, {time.strftime('%Y-%m-%d')}, driver {reference.driver()}, fit {','.join(fit)}, "
+        f"visibility term {args.antialias}, "
         f"{starts} starts per case, seed {args.seed}; truth rotate_deg {TRUE_ROTATE}, translate {TRUE_TRANSLATE}; "
         f"converged: rotation < {args.rot_tol:g} deg and translation < {args.tr_tol:g} %"
     )
@@ -279,7 +299,7 @@ def main(argv=None) -> int:
                     for i in range(starts):
                         rng = np.random.default_rng((args.seed, i, int(angle * 100), int(shift * 100)))
                         start = start_scene(truth, angle, shift, rng, materials)
-                        res = dl.fit(start, target, fit=fit)
+                        res = run_fit(start, target, fit, args.antialias)
                         e = errors(res, truth)
                         if cold is None:
                             cold = res.seconds

@@ -168,6 +168,20 @@ def test_jacobian_follows_finite_differences_of_the_residual(config):
         assert rel_with < 0.8 and rel_with < 0.8 * rel_without, (rel_with, rel_without)
 
 
+def test_the_walk_follows_finite_differences_better_than_the_nvdiffrast_baseline():
+    """The visibility term's walk over the mesh against the baseline of nvdiffrast's antialias
+    (the edge one of the pixel's own triangle's): the residual's change follows the Jacobian
+    more closely with the walk; an unknown term is refused."""
+    scene = _scene("phong", "phong", "directional")
+    names = ["translate", "rotate", "camera_eye", "fovy"]
+    p = _problem(scene, names)
+    rel_walk, _ = _directional_check(p, names, 1.0)
+    rel_nv, _ = _directional_check(dataclasses.replace(p, antialias="nvdiffrast"), names, 1.0)
+    assert rel_walk < rel_nv, (rel_walk, rel_nv)
+    with pytest.raises(InputError, match="antialias: expected one of walk, nvdiffrast, got 'soft'"):
+        GF.setup(scene, dl.render(scene), names, dl.fitting.solver_of("lm"), antialias="soft")
+
+
 def test_vertex_jacobian_agrees_with_finite_differences():
     scene = _scene("phong", "phong", "directional", size=(32, 32))
     p = _problem(scene, ["vertices"])
@@ -251,8 +265,9 @@ def test_pose_fit_from_25_degrees_and_5_percent(teapot_fit):
 
 
 def test_joint_pose_and_material_within_the_material_tolerances():
-    """Pose, colour and shininess at once, from 25 degrees, 5 % and a grey start: the material
-    within issue 4's tolerances (2/255 in colour, 2 % in shininess), at issue 20's 128x128."""
+    """Pose, colour and shininess at once, from 25 degrees, 5 % and a grey start, at issue 20's
+    128x128: the pose to a tenth of a degree and 0.1 % of the object's size, the material within
+    issue 4's tolerances (2/255 in colour, 2 % in shininess)."""
     truth = dl.Scene(
         mesh=dl.builtin("teapot"),
         size=(128, 128),
@@ -267,7 +282,7 @@ def test_joint_pose_and_material_within_the_material_tolerances():
     )
     res = dl.fit(start, target, fit=["translate", "rotate", "color", "shininess"])
     rot, tr = _errors(res, truth, _size(truth))
-    assert rot < 1.0 and tr < 0.01, (rot, tr)
+    assert rot < 0.1 and tr < 0.001, (rot, tr)  # measured 0.048 degrees and 0.016 %
     assert np.abs(res.params["color"] - truth.material.color).max() * 255 < 2.0
     assert abs(float(res.params["shininess"]) / 40.0 - 1.0) < 0.02
     np.testing.assert_array_equal(res.image, dl.render(res.scene))
@@ -316,10 +331,10 @@ def test_camera_eye_and_fovy_from_a_ten_percent_offset():
     )
     start_eye, start_fovy = err(start.camera.eye, start.camera.fovy_deg)
     eye_err, fovy_err = err(res.params["camera_eye"], res.params["fovy_deg"])
-    # a dolly and a zoom nearly undo each other: what is recovered, a fifth of the start's error
-    # or better (measured 1.3 % and 0.9 % from 10 %; docs/geometry.md), not issue 20's 0.1 %
+    # measured 0.12 % and 0.07 % from 10 % (docs/geometry.md); a dolly and a zoom nearly undo
+    # each other, which is what keeps it from issue 20's 0.1 % at 128x128
     assert start_eye > 0.09 and start_fovy > 0.09
-    assert eye_err < start_eye / 5 and fovy_err < start_fovy / 5, (eye_err, fovy_err)
+    assert eye_err < 0.005 and fovy_err < 0.005, (eye_err, fovy_err)
 
 
 def test_an_undetermined_rotation_has_infinite_standard_errors():
