@@ -4,8 +4,10 @@ The solver's residual is the continuous image (`difflight.continuous`): the GL r
 the current geometry decides what each pixel shows (redone at every evaluation, by a host
 callback, with no recompilation), and the image is differentiable in the vertex positions,
 silhouette and occlusion edges included, so that its Jacobian and its change agree
-(docs/geometry.md). Everything a user reads is the GL-exact render of the fitted scene:
-``res.image`` is `difflight.render` of ``res.scene``.
+(docs/geometry.md). The solve then ends on the GL-exact image (`refine_exact`: its residual,
+the continuous image's Jacobian), whose residual is zero at the pose that drew a GL target.
+Everything a user reads is the GL-exact render of the fitted scene: ``res.image`` is
+`difflight.render` of ``res.scene``.
 
 A rotation is solved on its tangent space about the start (`difflight.geometry.rotation_exp`)
 and reported in the scene file's ``rotate_deg``.

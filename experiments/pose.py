@@ -7,7 +7,8 @@
 For the teapot, the torus and a mesh of this experiment's own (an asymmetric "mallet": a box
 head on an off-centre cylinder handle, built with trimesh), draws the target with the GL driver
 (`difflight.reference.render`) at a fixed true pose, then fits `difflight.fit` (Levenberg-
-Marquardt, the coarse-to-fine blur levels of `difflight.geometry_fit.BLURS`) from starts turned
+Marquardt, the coarse-to-fine blur levels of `difflight.geometry_fit.BLURS`, then the exact
+refinement `refine_exact`) from starts turned
 by ``--angles`` degrees about random axes and shifted by ``--shifts`` percent of the object's
 size (its bounding-box diagonal in world units) in random directions, ``--starts`` seeded
 starts per case. Prints a markdown table per (mesh, size, angle, shift): median and 90th
