@@ -154,7 +154,7 @@ def _unit(name):
 def test_jacobian_follows_finite_differences_of_the_residual(config):
     """Pose and camera at once, a step of about a pixel: the visibility edge term is what makes
     the residual's change follow its Jacobian. Measured by experiments.pose_jacobian
-    (docs/geometry.md): a relative mismatch of 0.64-0.73 with it and 0.83-1.43 without it where
+    (docs/geometry.md): a relative mismatch of 0.61-0.75 with it and 0.83-1.43 without it where
     the shading is smooth (Phong, Gouraud); flat and toon shading are discontinuous inside the
     silhouette too, which the edge term does not cover."""
     scene = _scene(*config)
