@@ -287,7 +287,7 @@ def refine_exact(problem: GeometryProblem, scene: Scene, rotation0, natural: dic
         p = dataclasses.replace(problem, blur=jnp.float32(sigma))
         r = exact_residuals(p, scene, rotation0, natural)
         f, lam = float(r @ r), 1e-3
-        while steps < max_steps:
+        while steps < max_steps and f > 0:  # 0: the target's own pose
             _, jac = _jacobian(p, natural)
             steps += 1
             J = np.concatenate([np.asarray(jac[n], np.float64) for n in free], 1)
