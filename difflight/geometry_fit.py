@@ -282,6 +282,7 @@ def refine_exact(problem: GeometryProblem, scene: Scene, rotation0, natural: dic
     Returns (natural, steps: the Jacobians computed)."""
     free = [n for n in problem.names if n in GEOMETRY_NAMES and n != "vertices"]
     natural = {n: jnp.asarray(v) for n, v in natural.items()}
+    sizes = np.cumsum([0] + [int(np.size(natural[n])) for n in free])  # each name's slice of a step
     steps = 0
     for sigma in blurs:
         p = dataclasses.replace(problem, blur=jnp.float32(sigma))
@@ -293,7 +294,6 @@ def refine_exact(problem: GeometryProblem, scene: Scene, rotation0, natural: dic
             J = np.concatenate([np.asarray(jac[n], np.float64) for n in free], 1)
             a, g = J.T @ J, J.T @ r
             damp = np.diag(np.maximum(np.diag(a), 1e-12 * max(float(np.max(np.diag(a))), 1e-30)))
-            sizes = np.cumsum([0] + [int(np.size(natural[n])) for n in free])
             taken = False
             while lam <= 1e6 and not taken:
                 d = -np.linalg.solve(a + lam * damp, g)
