@@ -4,13 +4,13 @@
 #   ./run.sh test [ARGS]     runs the test suite (pytest ARGS)
 #   ./run.sh lint            ruff check and ruff format --check (the style pyproject.toml sets)
 #   ./run.sh difflight ...   any difflight command
-# It installs the Debian packages the GL reference (Mesa llvmpipe through EGL) and the browser
-# page need, creates .venv with difflight and its extras, then runs the command. Re-running
-# skips what is already there.
+# It installs the Debian packages the GL reference (Mesa llvmpipe through EGL), the browser
+# page and Mitsuba's CPU variant (libLLVM) need, creates .venv with difflight and its extras,
+# then runs the command. Re-running skips what is already there.
 set -euo pipefail
 cd "$(dirname "$0")"
 
-DEB_PACKAGES=(python3 python3-venv python3-pip libegl1 libegl-mesa0 libgl1-mesa-dri chromium)
+DEB_PACKAGES=(python3 python3-venv python3-pip libegl1 libegl-mesa0 libgl1-mesa-dri chromium libllvm19)
 
 need=()
 for p in "${DEB_PACKAGES[@]}"; do
@@ -31,7 +31,7 @@ fi
 stamp=.venv/.difflight-installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   .venv/bin/python -m pip install -q --upgrade pip >/dev/null
-  .venv/bin/python -m pip install -q -e '.[test,gl,browser]'
+  .venv/bin/python -m pip install -q -e '.[test,gl,browser,mitsuba]'
   touch "$stamp"
 fi
 

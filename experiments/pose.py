@@ -27,6 +27,7 @@ import argparse
 import dataclasses
 import json
 import math
+import os
 import statistics
 import sys
 import time
@@ -45,11 +46,6 @@ TRUE_SHININESS = 30.0
 # the object-space axis of rotational symmetry, where a mesh has one (the built-in torus is
 # made about y: difflight.mesh.torus)
 SYMMETRY_AXIS = {"torus": (0.0, 1.0, 0.0)}
-MITSUBA = (
-    "Mitsuba 3's published figure (object pose estimation tutorial: a bunny at 64x64, 16 spp, "
-    "Adam, 100 iterations, from 25 degrees about y plus a translation offset): 0.15 degrees "
-    "rotation error and about 2e-3 translation error."
-)
 
 
 def mallet() -> dl.Mesh:
@@ -136,19 +132,6 @@ def _floats(text: str) -> list[float]:
     return [float(x) for x in text.split(",") if x.strip()]
 
 
-def mitsuba_line() -> str:
-    try:
-        import mitsuba  # noqa: F401
-    except ImportError:
-        return (
-            f"{MITSUBA} Not run here: a wheel exists for CPython 3.11 x86_64 (mitsuba 3.9.1, "
-            "manylinux_2_28; its llvm_ad_rgb variant loads in a scratch environment), but it is not a "
-            "dependency of the project's environment, and the tutorial's bunny scene is not part of this "
-            "repository."
-        )
-    return f"{MITSUBA} (mitsuba {mitsuba.__version__} is importable, but this experiment does not drive it.)"
-
-
 def pose_history(scene: dl.Scene, target, fit, truth: dl.Scene):
     """One fit with a verbose LM solver: the result and the rotation error (degrees) after each
     solver step, over the continuous blur levels and then the exact refinement
@@ -233,6 +216,13 @@ def run_fit(start: dl.Scene, target, fit, antialias: str) -> dl.FitResult:
     return fit_geometry(start, target, fit, solver_of("lm"), antialias=antialias)
 
 
+def mitsuba_pose_published() -> str:
+    from .mitsuba_pose import TUTORIAL
+
+    rot, tr = TUTORIAL["published"]
+    return f"Its tutorial's published result: {rot:g} deg, translation about {tr:g}."
+
+
 def _med(xs):
     return statistics.median(xs) if xs else float("nan")
 
@@ -260,6 +250,13 @@ def main(argv=None) -> int:
         default="walk",
         help="the visibility term: difflight's, or the nvdiffrast-style baseline (geometry_fit.setup)",
     )
+    ap.add_argument(
+        "--mitsuba",
+        action="store_true",
+        help="also fit the first --mitsuba-starts starts of each case with Mitsuba 3 (experiments.mitsuba_pose)",
+    )
+    ap.add_argument("--mitsuba-starts", type=int, default=3)
+    ap.add_argument("--bunny", help="with --mitsuba: the tutorial data's bunny.ply, to rerun Mitsuba's own tutorial")
     ap.add_argument("--quick", action="store_true", help="one mesh, 128x128, 2 angles, one shift, 3 starts")
     ap.add_argument("--json", help="also write the rows (and every start's errors) as JSON here")
     ap.add_argument("--figure", help="write a PNG: start, fitted and target renders, rotation error per step")
@@ -270,6 +267,24 @@ def main(argv=None) -> int:
     if args.quick:
         meshes, sizes, angles, shifts, starts = meshes[:1], [128], angles[:1] + angles[-1:], shifts[:1], 3
     fit = [n for n in args.fit.split(",") if n]
+    if args.bunny is not None and not os.path.isfile(args.bunny):
+        print(
+            f"{ap.prog}: --bunny: expected the tutorial's bunny.ply, got '{args.bunny}' (no such file)", file=sys.stderr
+        )
+        return 2
+    if args.mitsuba:
+        from .mitsuba_pose import MitsubaMissing, load
+
+        try:
+            load()
+        except MitsubaMissing as e:
+            print(f"{ap.prog}: --mitsuba: {e}", file=sys.stderr)
+            return 2
+    if args.bunny is not None and not os.path.isfile(args.bunny):
+        print(
+            f"{ap.prog}: --bunny: expected the tutorial's bunny.ply, got '{args.bunny}' (no such file)", file=sys.stderr
+        )
+        return 2
     materials = any(n in ("color", "shininess") for n in fit)
     print(
         f"# pose, {time.strftime('%Y-%m-%d')}, driver {reference.driver()}, fit {','.join(fit)}, "
@@ -334,10 +349,31 @@ def main(argv=None) -> int:
                             "runs": runs,
                         }
                     )
-    print(mitsuba_line())
+    mitsuba = {}
+    if args.mitsuba:
+        from . import mitsuba_pose
+
+        mitsuba["tutorial"] = mitsuba_pose.tutorial_line(args.bunny, 100, 16, 1024)
+        mitsuba["rows"] = mitsuba_pose.ours_rows(
+            meshes,
+            sizes,
+            angles,
+            shifts,
+            min(starts, args.mitsuba_starts),
+            args.seed,
+            100,
+            16,
+            1024,
+            rot_tol=args.rot_tol,
+            tr_tol=args.tr_tol,
+        )
+    else:
+        print(f"Mitsuba 3 beside these: --mitsuba (experiments.mitsuba_pose). {mitsuba_pose_published()}")
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump({"fit": fit, "seed": args.seed, "rows": rows}, fh, indent=1)
+            json.dump(
+                {"fit": fit, "seed": args.seed, "rows": rows, **({"mitsuba": mitsuba} if mitsuba else {})}, fh, indent=1
+            )
     if args.figure:
         angle = 30.0 if 30.0 in angles else max(angles)
         figure(args.figure, meshes[0], sizes[0], angle, shifts[0], fit, args.seed)

@@ -1,6 +1,7 @@
-"""Shared fixtures. GL tests need the reference driver, browser tests headless Chromium: they skip
-with a reason on a developer's machine without them, and fail where DIFFLIGHT_REQUIRE_GL=1 or
-DIFFLIGHT_REQUIRE_BROWSER=1 (set by .ci/run)."""
+"""Shared fixtures. GL tests need the reference driver, browser tests headless Chromium, Mitsuba
+tests Mitsuba 3 (the experiments' peer): they skip with a reason on a developer's machine
+without them, and fail where DIFFLIGHT_REQUIRE_GL=1, DIFFLIGHT_REQUIRE_BROWSER=1 or
+DIFFLIGHT_REQUIRE_MITSUBA=1 (set by .ci/run)."""
 
 import os
 
@@ -53,3 +54,17 @@ def browser():
     yield b
     b.close()
     pw.stop()
+
+
+@pytest.fixture(scope="session")
+def mitsuba():
+    """Mitsuba 3's ``(mi, dr)`` with its CPU variant (`experiments.mitsuba_pose.load`); skips with
+    a reason without it, and fails where DIFFLIGHT_REQUIRE_MITSUBA=1 (set by .ci/run)."""
+    from experiments import mitsuba_pose
+
+    try:
+        return mitsuba_pose.load()
+    except mitsuba_pose.MitsubaMissing as exc:
+        if os.environ.get("DIFFLIGHT_REQUIRE_MITSUBA") == "1":
+            pytest.fail(f"Mitsuba required (DIFFLIGHT_REQUIRE_MITSUBA=1) but unavailable: {exc}")
+        pytest.skip(f"Mitsuba unavailable: {exc}")
