@@ -255,8 +255,12 @@ def _solve(problem: GeometryProblem, u0: dict):
 @eqx.filter_jit
 def _jacobian(problem: GeometryProblem, theta: dict):
     """The residuals and their Jacobian in the natural values (a dict of (n, size))."""
-    r = residuals(problem, theta)
-    jac = jax.jacfwd(lambda t: residuals(problem, t))(theta)
+
+    def both(t):
+        r = residuals(problem, t)
+        return r, r
+
+    jac, r = jax.jacfwd(both, has_aux=True)(theta)  # the residuals from the same primal pass
     return r, {n: jac[n].reshape(r.shape[0], -1) for n in problem.names}
 
 
