@@ -153,6 +153,7 @@ ANTIALIAS = ("walk", "nvdiffrast")  # the visibility terms `setup` takes
 BLUR_RADIUS = 8  # taps each side of the residual's Gaussian blur
 BLURS = (4.0, 2.0)  # the continuous solve's levels: a wide basin first, then a sharper one
 EXACT_BLURS = (4.0, 2.0, 1.0)  # then `refine_exact`'s, on the GL-exact image
+FALLBACK = ("nvdiffrast",)  # `refine_exact`'s other Jacobians, where the fit's own finds no descent
 
 
 def gaussian_blur(img, sigma):
@@ -282,8 +283,11 @@ def refine_exact(problem: GeometryProblem, scene: Scene, rotation0, natural: dic
     continuous image's Jacobian, over the geometry names other than vertices, at each residual
     blur of ``blurs``: a step is taken where the exact image's blurred loss goes down. At the
     pose that drew a GL target the residual is zero, so the continuous image's own errors do
-    not move the optimum. on_step: called with the natural values after each step taken.
-    Returns (natural, steps: the Jacobians computed)."""
+    not move the optimum. Where no damping of a step along the fit's Jacobian lowers the exact
+    loss, the Jacobian with the other visibility term (`FALLBACK`: the nvdiffrast-style one,
+    better on a mesh whose triangles span pixels) is tried, and kept while it leads down; the
+    level ends when neither does. on_step: called with the natural values after each step
+    taken. Returns (natural, steps: the Jacobians computed)."""
     free = [n for n in problem.names if n in GEOMETRY_NAMES and n != "vertices"]
     natural = {n: jnp.asarray(v) for n, v in natural.items()}
     sizes = np.cumsum([0] + [int(np.size(natural[n])) for n in free])  # each name's slice of a step
@@ -292,13 +296,15 @@ def refine_exact(problem: GeometryProblem, scene: Scene, rotation0, natural: dic
         p = dataclasses.replace(problem, blur=jnp.float32(sigma))
         r = exact_residuals(p, scene, rotation0, natural)
         f, lam = float(r @ r), 1e-3
+        terms, failed = [problem.antialias] + [a for a in FALLBACK if a != problem.antialias], set()
+        term = terms[0]
         while steps < max_steps and f > 0:  # 0: the target's own pose
-            _, jac = _jacobian(p, natural)
+            _, jac = _jacobian(dataclasses.replace(p, antialias=term), natural)
             steps += 1
             J = np.concatenate([np.asarray(jac[n], np.float64) for n in free], 1)
             a, g = J.T @ J, J.T @ r
             damp = np.diag(np.maximum(np.diag(a), 1e-12 * max(float(np.max(np.diag(a))), 1e-30)))
-            taken = False
+            taken = small = False
             while lam <= 1e6 and not taken:
                 d = -np.linalg.solve(a + lam * damp, g)
                 cand = dict(natural)
@@ -309,11 +315,18 @@ def refine_exact(problem: GeometryProblem, scene: Scene, rotation0, natural: dic
                 if fc < f:
                     taken, small = True, f - fc <= 1e-7 * f
                     natural, r, f, lam = cand, rc, fc, max(lam / 3.0, 1e-7)
+                    failed.clear()
                     if on_step is not None:
                         on_step(natural)
                 else:
                     lam *= 4.0
-            if not taken or small:
+            if not taken:  # this Jacobian points nowhere down: the other visibility term's, once
+                failed.add(term)
+                untried = [t for t in terms if t not in failed]
+                if not untried:
+                    break
+                term, lam = untried[0], 1e-3
+            elif small:
                 break
     return natural, steps
 
