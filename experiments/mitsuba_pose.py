@@ -330,6 +330,18 @@ def ours_rows(
     return rows
 
 
+def unavailable(bunny: str | None) -> str | None:
+    """Why a Mitsuba run cannot start (a ``--bunny`` that is not a file, the extra or its
+    libLLVM missing), in one line; None where it can."""
+    if bunny is not None and not os.path.isfile(bunny):
+        return f"--bunny: expected the tutorial's bunny.ply, got '{bunny}' (no such file)"
+    try:
+        load()
+    except MitsubaMissing as e:
+        return str(e)
+    return None
+
+
 def tutorial_line(bunny: str | None, iterations: int, spp: int, ref_spp: int, out=print) -> dict | None:
     pub_rot, pub_tr = TUTORIAL["published"]
     if bunny is None:
@@ -368,15 +380,9 @@ def main(argv=None) -> int:
         if m not in MESHES:
             print(f"{ap.prog}: --meshes: expected among {', '.join(MESHES)}, got '{m}'", file=sys.stderr)
             return 2
-    if args.bunny is not None and not os.path.isfile(args.bunny):
-        print(
-            f"{ap.prog}: --bunny: expected the tutorial's bunny.ply, got '{args.bunny}' (no such file)", file=sys.stderr
-        )
-        return 2
-    try:
-        load()
-    except MitsubaMissing as e:
-        print(f"{ap.prog}: {e}", file=sys.stderr)
+    problem = unavailable(args.bunny)
+    if problem:
+        print(f"{ap.prog}: {problem}", file=sys.stderr)
         return 2
     tutorial_line(args.bunny, args.iterations, args.spp, args.ref_spp)
     if meshes:

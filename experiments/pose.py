@@ -273,18 +273,12 @@ def main(argv=None) -> int:
         )
         return 2
     if args.mitsuba:
-        from .mitsuba_pose import MitsubaMissing, load
+        from .mitsuba_pose import unavailable
 
-        try:
-            load()
-        except MitsubaMissing as e:
-            print(f"{ap.prog}: --mitsuba: {e}", file=sys.stderr)
+        problem = unavailable(args.bunny)
+        if problem:
+            print(f"{ap.prog}: --mitsuba: {problem}", file=sys.stderr)
             return 2
-    if args.bunny is not None and not os.path.isfile(args.bunny):
-        print(
-            f"{ap.prog}: --bunny: expected the tutorial's bunny.ply, got '{args.bunny}' (no such file)", file=sys.stderr
-        )
-        return 2
     materials = any(n in ("color", "shininess") for n in fit)
     print(
         f"# pose, {time.strftime('%Y-%m-%d')}, driver {reference.driver()}, fit {','.join(fit)}, "
