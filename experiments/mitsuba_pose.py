@@ -41,6 +41,7 @@ import numpy as np
 
 TUTORIAL = {"size": 64, "angle_deg": 25.0, "trans": (0.1, -0.25), "published": (0.15, 2e-3)}
 LR = 0.025  # the tutorial's Adam learning rate, on latents in its units
+ITERATIONS, SPP, REF_SPP = 100, 16, 1024  # the tutorial's steps, samples per step and per target pixel
 DEG_PER_UNIT = 100.0  # the tutorial's angle latent is in units of 100 degrees
 
 
@@ -285,7 +286,19 @@ def ours(tgt: Target, start, iterations: int, spp: int, lr: float = LR) -> dict:
 
 
 def ours_rows(
-    meshes, sizes, angles, shifts, starts, seed, iterations, spp, ref_spp, lr=LR, rot_tol=1.0, tr_tol=1.0, out=print
+    meshes,
+    sizes,
+    angles,
+    shifts,
+    starts,
+    seed,
+    iterations=ITERATIONS,
+    spp=SPP,
+    ref_spp=REF_SPP,
+    lr=LR,
+    rot_tol=1.0,
+    tr_tol=1.0,
+    out=print,
 ) -> list[dict]:
     """Mitsuba on `experiments.pose`'s cases from the same seeded starts; prints a markdown
     table (converged: rotation, or the torus's axis, below ``rot_tol`` degrees and translation
@@ -342,12 +355,22 @@ def unavailable(bunny: str | None) -> str | None:
     return None
 
 
-def tutorial_line(bunny: str | None, iterations: int, spp: int, ref_spp: int, out=print) -> dict | None:
+def published() -> str:
+    """The tutorial's published result, in a sentence."""
+    rot, tr = TUTORIAL["published"]
+    return f"Its tutorial's published result: {rot:g} deg, translation about {tr:g}."
+
+
+def tutorial_line(
+    bunny: str | None, iterations: int = ITERATIONS, spp: int = SPP, ref_spp: int = REF_SPP, out=print
+) -> dict | None:
+    """Rerun the tutorial on ``bunny`` and print its errors beside the published ones (without
+    a bunny, print the published ones); the rerun's errors, or None."""
     pub_rot, pub_tr = TUTORIAL["published"]
     if bunny is None:
         out(
-            f"Mitsuba's tutorial (bunny at 64x64, 25 deg about y, shift (0.1, -0.25)): published {pub_rot:g} deg, "
-            f"translation about {pub_tr:g}; not rerun here (give --bunny, the tutorial data's meshes/bunny.ply)."
+            f"Mitsuba's tutorial (bunny at 64x64, 25 deg about y, shift (0.1, -0.25)) not rerun here (give --bunny, "
+            f"the tutorial data's meshes/bunny.ply). {published()}"
         )
         return None
     r = tutorial(bunny, iterations, spp, ref_spp)
@@ -370,9 +393,9 @@ def main(argv=None) -> int:
     ap.add_argument("--shifts", default="5", help="start translations, %% of the object's size")
     ap.add_argument("--starts", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--iterations", type=int, default=100)
-    ap.add_argument("--spp", type=int, default=16)
-    ap.add_argument("--ref-spp", type=int, default=1024)
+    ap.add_argument("--iterations", type=int, default=ITERATIONS)
+    ap.add_argument("--spp", type=int, default=SPP)
+    ap.add_argument("--ref-spp", type=int, default=REF_SPP)
     ap.add_argument("--lr", type=float, default=LR, help="Adam's learning rate on our problems (the tutorial's: 0.025)")
     args = ap.parse_args(argv)
     meshes = [m for m in args.meshes.split(",") if m]

@@ -27,7 +27,6 @@ import argparse
 import dataclasses
 import json
 import math
-import os
 import statistics
 import sys
 import time
@@ -216,13 +215,6 @@ def run_fit(start: dl.Scene, target, fit, antialias: str) -> dl.FitResult:
     return fit_geometry(start, target, fit, solver_of("lm"), antialias=antialias)
 
 
-def mitsuba_pose_published() -> str:
-    from .mitsuba_pose import TUTORIAL
-
-    rot, tr = TUTORIAL["published"]
-    return f"Its tutorial's published result: {rot:g} deg, translation about {tr:g}."
-
-
 def _med(xs):
     return statistics.median(xs) if xs else float("nan")
 
@@ -267,10 +259,8 @@ def main(argv=None) -> int:
     if args.quick:
         meshes, sizes, angles, shifts, starts = meshes[:1], [128], angles[:1] + angles[-1:], shifts[:1], 3
     fit = [n for n in args.fit.split(",") if n]
-    if args.bunny is not None and not os.path.isfile(args.bunny):
-        print(
-            f"{ap.prog}: --bunny: expected the tutorial's bunny.ply, got '{args.bunny}' (no such file)", file=sys.stderr
-        )
+    if args.bunny is not None and not args.mitsuba:
+        print(f"{ap.prog}: --bunny: expected with --mitsuba (it reruns Mitsuba's tutorial)", file=sys.stderr)
         return 2
     if args.mitsuba:
         from .mitsuba_pose import unavailable
@@ -347,7 +337,7 @@ def main(argv=None) -> int:
     if args.mitsuba:
         from . import mitsuba_pose
 
-        mitsuba["tutorial"] = mitsuba_pose.tutorial_line(args.bunny, 100, 16, 1024)
+        mitsuba["tutorial"] = mitsuba_pose.tutorial_line(args.bunny)
         mitsuba["rows"] = mitsuba_pose.ours_rows(
             meshes,
             sizes,
@@ -355,14 +345,13 @@ def main(argv=None) -> int:
             shifts,
             min(starts, args.mitsuba_starts),
             args.seed,
-            100,
-            16,
-            1024,
             rot_tol=args.rot_tol,
             tr_tol=args.tr_tol,
         )
     else:
-        print(f"Mitsuba 3 beside these: --mitsuba (experiments.mitsuba_pose). {mitsuba_pose_published()}")
+        from .mitsuba_pose import published
+
+        print(f"Mitsuba 3 beside these: --mitsuba (experiments.mitsuba_pose). {published()}")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(

@@ -77,3 +77,11 @@ def test_a_missing_bunny_file_is_one_line_and_exit_2(main, capsys, tmp_path):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--bunny" in err[0] and "no such file" in err[0], err
+
+
+def test_bunny_without_mitsuba_is_one_line_and_exit_2(capsys, tmp_path):
+    bunny = tmp_path / "bunny.ply"
+    bunny.write_bytes(b"ply\n")
+    assert pose.main(["--bunny", str(bunny), "--meshes", "teapot"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--bunny" in err[0] and "--mitsuba" in err[0], err
