@@ -58,6 +58,8 @@ def uniforms(scene: Scene, params: dict | None = None) -> dict[str, np.ndarray]:
         "uK": p["k"],
         "uToonThresholds": p["toon_thresholds"],
         "uToonLevels": p["toon_levels"],
+        "uSpecular": p.get("specular", p["color"]),  # none: the highlight follows the colour
+        "uLightIntensity": p["light_intensity"],
     }
     if "light_direction" in p:
         u["uLightDirection"] = p["light_direction"]

@@ -35,7 +35,10 @@ class Parameter(NamedTuple):
     shading reads it. fittable: whether `difflight.fit` may move it. section, field: where a
     `Scene` keeps it (``scene.material.color``: ``"material"``, ``"color"``); read: the
     attribute of that section that gives its value, where not ``field`` itself. default_fit:
-    whether `fit_dataset` fits it when told nothing (the material's own parameters).
+    whether `fit_dataset` fits it when told nothing (the material's own parameters). tied: the
+    parameter whose value it takes where the scene leaves its field None; `difflight.params_of`
+    then leaves it out, so that the shading follows that parameter (a fitted colour tints the
+    highlight, as in the lecture's shaders).
     """
 
     name: str
@@ -48,6 +51,7 @@ class Parameter(NamedTuple):
     field: str
     read: str | None = None
     default_fit: bool = False
+    tied: str | None = None
 
     def value(self, scene) -> np.ndarray:
         """The scene's value of this parameter: float32, of `shape`."""
@@ -62,11 +66,26 @@ PARAMETERS = (
         "shininess", (), "positive", ("phong", "blinn"), LIGHT_KINDS, True, "material", "shininess", default_fit=True
     ),
     Parameter("k", (), "unit", ("minnaert",), LIGHT_KINDS, True, "material", "k", default_fit=True),
+    # None: the highlight has the material colour (the lecture's shaders), `tied` to it
+    Parameter(
+        "specular",
+        (3,),
+        "unit",
+        ("phong", "blinn"),
+        LIGHT_KINDS,
+        True,
+        "material",
+        "specular",
+        "specular_rgb",
+        tied="color",
+    ),
     Parameter("toon_levels", (4,), "unit", ("toon",), LIGHT_KINDS, True, "material", "toon_levels"),
     # a step function of the light: its derivative is zero wherever it is defined
     Parameter("toon_thresholds", (3,), "unit", ("toon",), LIGHT_KINDS, False, "material", "toon_thresholds"),
     Parameter("light_direction", (3,), "direction", MODELS, ("directional",), True, "light", "direction"),
     Parameter("light_position", (3,), "free", MODELS, ("point",), True, "light", "position"),
+    # scales the light's diffuse and specular terms, not the ambient colour (a material's)
+    Parameter("light_intensity", (), "positive", MODELS, LIGHT_KINDS, True, "light", "intensity"),
 )
 BY_NAME = {p.name: p for p in PARAMETERS}
 PARAM_NAMES = tuple(p.name for p in PARAMETERS)
@@ -92,8 +111,20 @@ def used_parameters(scene) -> set[str]:
 def scene_values(scene) -> dict[str, np.ndarray]:
     """Every parameter a scene's light kind admits, float32 numpy arrays by name:
     what `difflight.params_of` returns (``light_direction`` for a directional light,
-    ``light_position`` for a point light; the material's for every model)."""
-    return {p.name: p.value(scene) for p in PARAMETERS if scene.light.kind in p.lights}
+    ``light_position`` for a point light; the material's for every model), less a `tied` one
+    that the scene leaves None."""
+    return {p.name: p.value(scene) for p in PARAMETERS if scene.light.kind in p.lights and not _follows(scene, p)}
+
+
+def _follows(scene, p: Parameter) -> bool:
+    """Whether the scene leaves the tied parameter ``p`` None: it follows its `Parameter.tied`."""
+    return p.tied is not None and getattr(getattr(scene, p.section), p.field) is None
+
+
+def start_values(scene, names) -> dict[str, np.ndarray]:
+    """The scene's values of the parameters ``names`` (float32 numpy), a tied one that the scene
+    leaves None included (at the value it follows): where a fit starts."""
+    return {n: BY_NAME[n].value(scene) for n in names}
 
 
 def with_defaults(scene, names):
@@ -174,6 +205,7 @@ def spread_start(name: str, x0, rng: np.random.Generator) -> np.ndarray:
 
 __all__ = [
     "spread_start",
+    "start_values",
     "BOUNDS",
     "BOUND_KINDS",
     "FITTABLE",

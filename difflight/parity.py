@@ -128,6 +128,14 @@ CAMERAS = {
 }
 
 
+# the uniforms the lecture leaves at their defaults, at other values on two of the cameras (the
+# quick subset has both): the light's intensity, and a highlight of another colour than the material
+EXTRA = {
+    "oblique": ({"intensity": 1.25}, {"specular": (0.95, 0.9, 0.55)}),
+    "near-cut": ({"intensity": 0.7}, {"specular": (0.3, 0.6, 0.9)}),
+}
+
+
 @dataclasses.dataclass(frozen=True)
 class Case:
     name: str
@@ -148,16 +156,17 @@ def matrix(quick: bool = False) -> list[Case]:
             if quick and ci != mi % len(CAMERAS):
                 continue
             size = SIZES[(mi + ci) % len(SIZES)]
+            light_extra, material_extra = EXTRA.get(cam_name, ({}, {}))
             for light_kind, model, interp in itertools.product(LIGHTS, MODELS, INTERPS):
                 base = light_override or Light()
-                light = dataclasses.replace(base, kind=light_kind)
+                light = dataclasses.replace(base, kind=light_kind, **light_extra)
                 scene = Scene(
                     mesh=meshes[mesh_name],
                     size=size,
                     rotate_deg=(25.0, -35.0, 0.0),
                     camera=camera,
                     light=light,
-                    material=Material(model=model, interp=interp, color=(0.8, 0.45, 0.25)),
+                    material=Material(model=model, interp=interp, color=(0.8, 0.45, 0.25), **material_extra),
                     source=f"{mesh_name}/{cam_name}/{size[0]}x{size[1]}/{light_kind}/{model}/{interp}",
                 )
                 cases.append(Case(scene.source, scene, model))

@@ -8,15 +8,19 @@ function returns the unclamped colour ``(..., 3)`` float32; it mirrors one GLSL 
 ``difflight/shaders/reflect.glsl``, written in the same order of operations so that float32
 rounding agrees.
 
-With ``d = max(dot(N, -L), 0)`` (the Lambert term), ``C`` the colour and ``A`` the ambient:
+With ``d = max(dot(N, -L), 0)`` (the Lambert term), ``C`` the colour, ``S`` the highlight's
+colour (``C`` unless the scene sets it), ``A`` the ambient and ``I`` the light's intensity:
 
 =========  ======================================================================
-lambert    ``A + C d``
-phong      ``A + C d + C max(dot(reflect(L, N), V), 0)^s``
-blinn      ``A + C d + C max(dot(normalize(-L + V), N), 0)^s``
-toon       ``A + C level(d)``: levels[0] if d > t[0], levels[1] if d > t[1], levels[2] if d > t[2], else levels[3]
-minnaert   ``A + C d^(1+k) max(1 - dot(N, V), 0)^(1-k)``
+lambert    ``A + C (d I)``
+phong      ``A + C (d I) + S (max(dot(reflect(L, N), V), 0)^s I)``
+blinn      ``A + C (d I) + S (max(dot(normalize(-L + V), N), 0)^s I)``
+toon       ``A + C (level(d) I)``: levels[0] if d > t[0], levels[1] if d > t[1], levels[2] if d > t[2], else levels[3]
+minnaert   ``A + C (d^(1+k) I) max(1 - dot(N, V), 0)^(1-k)``
 =========  ======================================================================
+
+``I`` multiplies a scalar before it meets a colour: at the lecture's ``I = 1`` every product
+is exact, so the images are those of the lecture's shaders bit for bit.
 
 The arithmetic (`difflight.fp32`) rounds as the GL driver does, GLSL's ``pow`` included. NaN
 safety, in value and gradient: `normalize` of a zero vector is zero and `safe_pow` of a base
@@ -40,12 +44,22 @@ def lambert_term(N, L):
     return jnp.maximum(dot(N, -L), 0.0)
 
 
+def lit(x, p):
+    """A scalar term ``x`` (...,) scaled by the light's intensity: ``x I``."""
+    return mul(x, p["light_intensity"])
+
+
+def specular_color(p):
+    """The highlight's colour ``S``: ``p["specular"]``, or the material colour where ``p`` has none."""
+    return p["specular"] if "specular" in p else p["color"]
+
+
 def lambert(N, L, V, p):
     """Lambert: ambient and diffuse, ``A + C d``.
 
     N: (..., 3) unit normals; L: (..., 3) the light's direction of travel; V: (..., 3) unit
     vectors towards the eye; p: the parameters (`difflight.params_of`). Returns (..., 3) colours."""
-    return p["ambient"] + mul(p["color"], lambert_term(N, L)[..., None])
+    return p["ambient"] + mul(p["color"], lit(lambert_term(N, L), p)[..., None])
 
 
 def phong(N, L, V, p):
@@ -55,7 +69,7 @@ def phong(N, L, V, p):
     vectors towards the eye; p: the parameters (`difflight.params_of`). Returns (..., 3) colours."""
     d = lambert_term(N, L)
     spec = safe_pow(jnp.maximum(dot(reflect(L, N), V), 0.0), p["shininess"])
-    return (p["ambient"] + mul(p["color"], d[..., None])) + mul(p["color"], spec[..., None])
+    return (p["ambient"] + mul(p["color"], lit(d, p)[..., None])) + mul(specular_color(p), lit(spec, p)[..., None])
 
 
 def blinn(N, L, V, p):
@@ -65,7 +79,7 @@ def blinn(N, L, V, p):
     vectors towards the eye; p: the parameters (`difflight.params_of`). Returns (..., 3) colours."""
     d = lambert_term(N, L)
     spec = safe_pow(jnp.maximum(dot(normalize(-L + V), N), 0.0), p["shininess"])
-    return (p["ambient"] + mul(p["color"], d[..., None])) + mul(p["color"], spec[..., None])
+    return (p["ambient"] + mul(p["color"], lit(d, p)[..., None])) + mul(specular_color(p), lit(spec, p)[..., None])
 
 
 def toon(N, L, V, p):
@@ -76,7 +90,7 @@ def toon(N, L, V, p):
     d = lambert_term(N, L)[..., None]
     t, lv = p["toon_thresholds"], p["toon_levels"]
     level = jnp.where(d > t[0], lv[0], jnp.where(d > t[1], lv[1], jnp.where(d > t[2], lv[2], lv[3])))
-    return p["ambient"] + mul(p["color"], level)
+    return p["ambient"] + mul(p["color"], lit(level, p))
 
 
 def minnaert(N, L, V, p):
@@ -88,7 +102,7 @@ def minnaert(N, L, V, p):
     k = p["k"]
     p1 = safe_pow(d, 1.0 + k)
     p2 = safe_pow(jnp.maximum(1.0 - dot(N, V), 0.0), 1.0 - k)
-    return p["ambient"] + mul(mul(p["color"], p1[..., None]), p2[..., None])
+    return p["ambient"] + mul(mul(p["color"], lit(p1, p)[..., None]), p2[..., None])
 
 
 REFLECTION = {"lambert": lambert, "phong": phong, "blinn": blinn, "toon": toon, "minnaert": minnaert}

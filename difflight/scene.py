@@ -84,18 +84,21 @@ class Camera:
 @dataclasses.dataclass(frozen=True)
 class Light:
     """The light, world space: kind ``"directional"`` (reads direction) or ``"point"`` (reads
-    position), each a (3,) tuple."""
+    position), each a (3,) tuple; intensity >= 0 scales its diffuse and specular terms (the
+    lecture's light is 1: exposure, for a photograph)."""
 
     kind: str = "directional"
     direction: tuple = (2.0, -1.0, -1.0)  # the way the light travels (world space)
     position: tuple = (2.0, 2.0, 2.0)  # a point light's location (world space)
+    intensity: float = 1.0
 
 
 @dataclasses.dataclass(frozen=True)
 class Material:
     """The material: model (one of `MODELS`), interp (one of `difflight.INTERPS`), and the
     parameters the models read (`difflight.parameters.PARAMETERS`): color and ambient (3,) in
-    [0, 1], shininess >= 0, k in [0, 1], toon_thresholds (3,) and toon_levels (4,) in [0, 1]."""
+    [0, 1], shininess >= 0, k in [0, 1], toon_thresholds (3,) and toon_levels (4,) in [0, 1],
+    specular (3,) in [0, 1] the highlight's colour (None: ``color``, as the lecture's shaders)."""
 
     model: str = "phong"
     interp: str = "phong"
@@ -105,6 +108,12 @@ class Material:
     k: float = 0.7
     toon_thresholds: tuple = (0.95, 0.5, 0.2)
     toon_levels: tuple = (1.0, 0.7, 0.2, 0.05)
+    specular: tuple | None = None  # None: the highlight follows ``color``
+
+    @property
+    def specular_rgb(self) -> tuple[float, float, float]:
+        """The highlight's colour the shading reads: ``specular``, or ``color``."""
+        return self.color if self.specular is None else self.specular
 
     @property
     def ambient_rgb(self) -> tuple[float, float, float]:
@@ -419,11 +428,12 @@ def scene_to_dict(scene: Scene, mesh: dict | None = None) -> dict:
     c = scene.camera
     fl = lambda v: [float(x) for x in v]  # noqa: E731
 
-    def section(name, obj):  # the parameters as the shading reads them (ambient: ambient_rgb)
-        rows = ((f.name, BY_FIELD.get((name, f.name))) for f in dataclasses.fields(obj))
+    def section(name, obj):  # the parameters as the shading reads them (ambient: ambient_rgb), less a tied
+        rows = ((f.name, BY_FIELD.get((name, f.name))) for f in dataclasses.fields(obj))  # one left None
         return {
             k: getattr(obj, k) if p is None else (fl if p.shape else float)(getattr(obj, p.read or p.field))
             for k, p in rows
+            if not (p is not None and p.tied and getattr(obj, k) is None)
         }
 
     return {

@@ -23,6 +23,8 @@ OTHER = {
     "toon_thresholds": (0.9, 0.45, 0.15),
     "light_direction": (-1.0, -1.0, -2.0),
     "light_position": (-1.0, 2.0, 3.0),
+    "specular": (0.9, 0.95, 1.0),
+    "light_intensity": 0.6,
 }
 
 
@@ -59,11 +61,15 @@ def test_params_of_reads_each_parameter_from_its_scene_field(light):
         mesh=dl.builtin("sphere", stacks=4, slices=4), light=dl.Light(kind=light), material=dl.Material(model="phong")
     )
     got = dl.params_of(scene)
-    assert set(got) == {p.name for p in PARAMETERS if light in p.lights}
+    # a tied parameter the scene leaves None is left out: the shading follows the one it is tied to
+    assert set(got) == {p.name for p in PARAMETERS if light in p.lights and not p.tied}
     for p in PARAMETERS:
         if light not in p.lights:
             continue
-        assert got[p.name].shape == p.shape and got[p.name].dtype == np.float32, p
+        if p.tied:
+            np.testing.assert_array_equal(p.value(scene), got[p.tied], err_msg=p.name)
+        else:
+            assert got[p.name].shape == p.shape and got[p.name].dtype == np.float32, p
         section = getattr(scene, p.section)
         moved = dataclasses.replace(scene, **{p.section: dataclasses.replace(section, **{p.field: OTHER[p.name]})})
         np.testing.assert_array_equal(

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import difflight as dl
-from difflight import parity
+from difflight import glsl, parity
 
 
 def test_compare_metrics_on_constructed_images():
@@ -54,6 +54,18 @@ def test_matrix_is_exact_on_llvmpipe_and_meets_the_thresholds(gl):
         assert summary["min_exact_frac"] == 1.0 and summary["max_lsb_non_toon"] == 0, summary
         assert summary["max_mask_frac"] == 0.0 and summary["max_toon_over1"] == 0.0, summary
     print(f"\nparity matrix on {gl.driver()}: {summary}")
+
+
+@pytest.mark.parametrize("quick", [False, True])
+def test_matrix_draws_the_light_intensity_and_highlight_colour_off_their_defaults(quick):
+    """The uniforms the lecture leaves at their defaults (uLightIntensity 1, uSpecular = uColor)
+    are drawn at other values too, in the full matrix and in the quick one."""
+    cases = parity.matrix(quick=quick)
+    u = [glsl.uniforms(c.scene) for c in cases]
+    assert {round(float(x["uLightIntensity"]), 6) for x in u} >= {0.7, 1.0, 1.25}
+    tinted = [c for c, x in zip(cases, u) if c.model in ("phong", "blinn") and (x["uSpecular"] != x["uColor"]).any()]
+    assert {c.scene.light.kind for c in tinted} == set(parity.LIGHTS)
+    assert {c.scene.material.interp for c in tinted} == set(dl.INTERPS)
 
 
 def test_near_cut_camera_really_cuts_the_mesh():

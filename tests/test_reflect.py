@@ -48,22 +48,32 @@ def g_max(a, b):
     return np.maximum(a, b)
 
 
+def light(p):
+    # uLightIntensity, which scales the diffuse and specular terms (1 in the lecture)
+    return p.get("light_intensity", 1.0)
+
+
+def spec_color(p):
+    # uSpecular: the material colour unless set
+    return p.get("specular", p["color"])
+
+
 def ref_lambert(N, L, V, p):
     d = g_max(g_dot(N, -L), 0.0)
-    return p["ambient"] + p["color"] * d[..., None]
+    return p["ambient"] + p["color"] * light(p) * d[..., None]
 
 
 def ref_phong(N, L, V, p):
     d = g_max(g_dot(N, -L), 0.0)
     spec = g_pow(g_max(g_dot(g_reflect(L, N), V), 0.0), p["shininess"])
-    return p["ambient"] + p["color"] * d[..., None] + p["color"] * spec[..., None]
+    return p["ambient"] + light(p) * (p["color"] * d[..., None] + spec_color(p) * spec[..., None])
 
 
 def ref_blinn(N, L, V, p):
     d = g_max(g_dot(N, -L), 0.0)
     h = g_normalize(-L + V)
     spec = g_pow(g_max(g_dot(h, N), 0.0), p["shininess"])
-    return p["ambient"] + p["color"] * d[..., None] + p["color"] * spec[..., None]
+    return p["ambient"] + light(p) * (p["color"] * d[..., None] + spec_color(p) * spec[..., None])
 
 
 def ref_toon(N, L, V, p):
@@ -80,7 +90,7 @@ def ref_toon(N, L, V, p):
             level = lv[2]
         else:
             level = lv[3]
-        out[i] = p["ambient"] + p["color"] * level
+        out[i] = p["ambient"] + p["color"] * level * light(p)
     return out
 
 
@@ -88,7 +98,7 @@ def ref_minnaert(N, L, V, p):
     k = p["k"]
     a = g_pow(g_max(g_dot(N, -L), 0.0), 1.0 + k)
     b = g_pow(g_max(1.0 - g_dot(N, V), 0.0), 1.0 - k)
-    return p["ambient"] + p["color"] * (a * b)[..., None]
+    return p["ambient"] + p["color"] * light(p) * (a * b)[..., None]
 
 
 REF = {"lambert": ref_lambert, "phong": ref_phong, "blinn": ref_blinn, "toon": ref_toon, "minnaert": ref_minnaert}
@@ -112,6 +122,8 @@ def random_params(rng):
         "k": rng.uniform(0.0, 1.0),
         "toon_levels": rng.uniform(0.0, 1.0, 4),
         "toon_thresholds": th,
+        "specular": rng.uniform(0.0, 1.0, 3),
+        "light_intensity": rng.uniform(0.3, 1.7),
     }
 
 
@@ -122,6 +134,7 @@ LECTURE = {
     "k": 0.7,
     "toon_levels": np.array([1.0, 0.7, 0.2, 0.05]),
     "toon_thresholds": np.array([0.95, 0.5, 0.2]),
+    "light_intensity": 1.0,
 }
 
 
@@ -146,7 +159,8 @@ def compare(model, N32, L32, V32, p):
         assert keep.sum() > 0.9 * len(keep)
     err = np.abs(got[keep] - want[keep])
     i = int(np.argmax(err.max(axis=1)))
-    assert err.max() <= ATOL, (
+    tol = ATOL * max(1.0, light(pn))  # the light scales its terms' rounding with them
+    assert err.max() <= tol, (
         f"{model}: max abs error {err.max():.3g} at N={N32[keep][i]}, L={L32[keep][i]}, V={V32[keep][i]}, "
         f"params={ {k: v.tolist() for k, v in pn.items()} }: expected {want[keep][i]}, got {got[keep][i]}"
     )
@@ -274,12 +288,14 @@ USES = {m: tuple(p.name for p in PARAMETERS if m in p.models and p.section == "m
 def test_the_table_names_each_models_material_parameters():
     assert USES == {
         "lambert": ("color", "ambient"),
-        "phong": ("color", "ambient", "shininess"),
-        "blinn": ("color", "ambient", "shininess"),
+        "phong": ("color", "ambient", "shininess", "specular"),
+        "blinn": ("color", "ambient", "shininess", "specular"),
         "toon": ("color", "ambient", "toon_levels", "toon_thresholds"),
         "minnaert": ("color", "ambient", "k"),
     }
-    assert set(LECTURE) == {p.name for p in PARAMETERS if p.section == "material"}
+    # the lecture's shaders: every material parameter but the highlight's colour (the colour's),
+    # and a light of intensity 1
+    assert set(LECTURE) == {p.name for p in PARAMETERS if p.section == "material" and not p.tied} | {"light_intensity"}
 
 
 @functools.cache
@@ -293,17 +309,17 @@ def grad_fn(model):
 @pytest.mark.parametrize("model", MODEL_NAMES)
 def test_gradients_finite_at_edge_cases(model, case, pname):
     N, L, V = (jnp.asarray(np.array(v, np.float32)) for v in EDGE_GEOMETRY[case])
-    pj, _ = as_f32({**LECTURE, **EDGE_PARAMS[pname]})
+    pj, _ = as_f32({**LECTURE, "specular": LECTURE["color"], **EDGE_PARAMS[pname]})
     value = np.asarray(IMPL[model](N, L, V, pj))
     assert np.all(np.isfinite(value)), f"{model} at {case}/{pname}: colour {value}"
     gN, gL, gV, gp = grad_fn(model)(N, L, V, pj)
     for name, g in (("N", gN), ("L", gL), ("V", gV)):
         assert np.all(np.isfinite(np.asarray(g))), f"{model} at {case}/{pname}: d/d{name} = {np.asarray(g)}"
-    for name in USES[model]:
+    for name in (*USES[model], "light_intensity"):
         g = np.asarray(gp[name])
         assert np.all(np.isfinite(g)), f"{model} at {case}/{pname}: d/d{name} = {g}"
-    # parameters a model does not use have a zero (and finite) gradient
-    for name in set(pj) - set(USES[model]):
+    # material parameters a model does not use have a zero (and finite) gradient
+    for name in set(pj) - set(USES[model]) - {"light_intensity"}:
         np.testing.assert_array_equal(np.asarray(gp[name]), 0.0)
 
 

@@ -114,7 +114,7 @@ def test_top_row_first():
 
 def test_params_of_directional(scene):
     p = dl.params_of(scene)
-    assert set(p) == MATERIAL_KEYS | {"light_direction"}
+    assert set(p) == MATERIAL_KEYS | {"light_direction", "light_intensity"}
     shapes = {
         "color": (3,),
         "ambient": (3,),
@@ -123,6 +123,7 @@ def test_params_of_directional(scene):
         "toon_levels": (4,),
         "toon_thresholds": (3,),
         "light_direction": (3,),
+        "light_intensity": (),
     }
     for k, v in p.items():
         assert v.dtype == jnp.float32, k
@@ -135,7 +136,7 @@ def test_params_of_directional(scene):
 def test_params_of_point(scene):
     s = with_light(scene, "point")
     p = dl.params_of(s)
-    assert set(p) == MATERIAL_KEYS | {"light_position"}
+    assert set(p) == MATERIAL_KEYS | {"light_position", "light_intensity"}
     assert p["light_position"].shape == (3,) and p["light_position"].dtype == jnp.float32
     np.testing.assert_allclose(np.asarray(p["light_position"]), s.light.position, rtol=1e-6)
 

@@ -14,6 +14,8 @@ uniform float uShininess;            // s (lecture: 30.0; 20.0 in 11.4)
 uniform float uK;                    // Minnaert k (lecture: 0.7)
 uniform vec3 uToonThresholds;        // lecture: 0.95, 0.5, 0.2
 uniform vec4 uToonLevels;            // lecture: 1.0, 0.7, 0.2, 0.05
+uniform vec3 uSpecular;              // the highlight's colour S (lecture: uColor)
+uniform float uLightIntensity;       // I, scales the diffuse and specular terms (lecture: 1.0)
 uniform mat4 uLightMatrix;           // world -> eye (the view matrix)
 uniform vec3 uLightDirection;        // directional light, world space, the way the light travels
 uniform vec3 uPointLightLocation;    // point light, world space
@@ -35,15 +37,15 @@ vec3 lightVector(vec3 p) {
 vec3 reflectionModel(vec3 N, vec3 L, vec3 V) {
     float lambertComponent = max(dot(N, -L), 0.0);
 #if defined(MODEL_LAMBERT)
-    return uAmbient + uColor * lambertComponent;
+    return uAmbient + uColor * (lambertComponent * uLightIntensity);
 #elif defined(MODEL_PHONG)
     vec3 E = reflect(L, N);
     float specular = safePow(max(dot(E, V), 0.0), uShininess);
-    return uAmbient + uColor * lambertComponent + uColor * specular;
+    return uAmbient + uColor * (lambertComponent * uLightIntensity) + uSpecular * (specular * uLightIntensity);
 #elif defined(MODEL_BLINN)
     vec3 halfwayVector = normalize(-L + V);
     float specular = safePow(max(dot(halfwayVector, N), 0.0), uShininess);
-    return uAmbient + uColor * lambertComponent + uColor * specular;
+    return uAmbient + uColor * (lambertComponent * uLightIntensity) + uSpecular * (specular * uLightIntensity);
 #elif defined(MODEL_TOON)
     float level;
     if (lambertComponent > uToonThresholds.x) {
@@ -55,10 +57,10 @@ vec3 reflectionModel(vec3 N, vec3 L, vec3 V) {
     } else {
         level = uToonLevels.w;
     }
-    return uAmbient + uColor * level;
+    return uAmbient + uColor * (level * uLightIntensity);
 #elif defined(MODEL_MINNAERT)
     float p1 = safePow(lambertComponent, 1.0 + uK);
     float p2 = safePow(max(1.0 - dot(N, V), 0.0), 1.0 - uK);
-    return uAmbient + uColor * p1 * p2;
+    return uAmbient + uColor * (p1 * uLightIntensity) * p2;
 #endif
 }

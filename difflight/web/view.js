@@ -11,7 +11,7 @@ import * as mat4 from "./mat4.js";
 
 const $ = (id) => document.getElementById(id);
 const canvas = $("canvas");
-const PARAM_KEYS = ["color", "ambient", "shininess", "k", "toon_levels", "toon_thresholds", "light_direction", "light_position"];
+const PARAM_KEYS = ["color", "ambient", "shininess", "k", "toon_levels", "toon_thresholds", "light_direction", "light_position", "specular", "light_intensity"];
 const CHOICE_KEYS = ["model", "interp", "light", "angle"];
 // The loss curve's default shininess grid: 4, 8, ..., 128.
 const CURVE_GRID = Array.from({ length: 32 }, (_, i) => 4 * (i + 1));
@@ -148,6 +148,8 @@ function uniformValues(p, deg) {
   u.uToonLevels = p.toon_levels;
   u.uLightDirection = p.light_direction;
   u.uPointLightLocation = p.light_position;
+  u.uSpecular = p.specular || p.color;  // none: the highlight follows the colour
+  u.uLightIntensity = [p.light_intensity];
   return u;
 }
 
