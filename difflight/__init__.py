@@ -7,8 +7,9 @@ models, shading) for those who compose a pipeline of their own. docs/api.md list
 The modules, in the order data flows: `mesh` -> `camera` -> `clipping` -> `triangles` ->
 `fragments` (behind `raster.rasterize`, scheduled by `schedule`) -> `interpolate` -> `reflect`
 -> `image`, assembled by `pipeline`; `scene` and `parameters` describe what is drawn,
-`fitting`, `dataset` and `landscape` recover it from images; `reference` and `browser` draw it
-on real drivers; `fp32` is GLSL's arithmetic and `xla` how the stages are compiled.
+`target` and `capture` bring the images in, and `fitting`, `dataset` and `landscape` recover
+it from them; `reference` and `browser` draw it on real drivers; `fp32` is GLSL's arithmetic
+and `xla` how the stages are compiled.
 """
 
 from importlib import metadata as _metadata
@@ -19,10 +20,11 @@ except _metadata.PackageNotFoundError:  # a source tree that is not installed
     __version__ = "0+unknown"
 
 from . import ops
+from .capture import Capture, load_capture
 from .dataset import fit_dataset
 from .errors import InputError
-from .fitting import SOLVERS, FitResult, fit
-from .image import read_png, to_unorm8, write_png
+from .fitting import LOSSES, SOLVERS, FitResult, ViewResult, fit
+from .image import read_image, read_png, to_unorm8, write_png, write_png16
 from .interpolate import INTERPS
 from .landscape import landscape as loss_landscape
 from .mesh import Mesh, builtin, load_mesh, make_mesh
@@ -30,6 +32,7 @@ from .parameters import FITTABLE
 from .pipeline import coverage, params_of, render, render_rgba, render_unorm8, renderer
 from .reflect import LIGHT_KINDS, MODELS
 from .scene import Camera, Light, Material, Scene, load_scene, preset, save_scene, scene_to_dict
+from .target import ENCODINGS
 
 __all__ = [
     # scenes and meshes
@@ -55,11 +58,16 @@ __all__ = [
     # fitting
     "fit",
     "FitResult",
+    "ViewResult",
+    "load_capture",
+    "Capture",
     "fit_dataset",
     "loss_landscape",
     # images
     "read_png",
+    "read_image",
     "write_png",
+    "write_png16",
     "to_unorm8",
     # names
     "MODELS",
@@ -67,6 +75,8 @@ __all__ = [
     "LIGHT_KINDS",
     "FITTABLE",
     "SOLVERS",
+    "ENCODINGS",
+    "LOSSES",
     "InputError",
     "ops",
     "__version__",

@@ -310,11 +310,27 @@ def cmd_fit(args) -> int:
     from . import fitting as fit_mod
     from . import image
     from .geometry_fit import GEOMETRY_NAMES, expand, moves_geometry
+    from .target import ENCODINGS
 
-    scene = _load(args)
     names = [n.strip() for n in args.fit.split(",") if n.strip()]
     if not names:
         raise InputError(f"--fit: expected comma-separated parameter names, got {args.fit!r}")
+    if args.capture is not None:
+        return _fit_capture(args, names)
+    if args.target is None or args.scene is None:
+        raise InputError(
+            "fit: expected TARGET and SCENE (or --capture CAPTURE.toml), got "
+            + ("neither" if args.target is None else "no SCENE")
+        )
+    for option in ("shared", "per_image"):
+        if getattr(args, option) is not None:
+            raise InputError(
+                f"--{option.replace('_', '-')}: expected --capture (a joint fit of several images), got none"
+            )
+    scene = _load(args)
+    loss, loss_scale = _loss_of(args)
+    if args.encoding not in ENCODINGS:
+        raise InputError(f"--encoding: expected one of {', '.join(ENCODINGS)}, got {args.encoding!r}")
     geometry = moves_geometry(names)
     no_target = args.target.lower() == "none"
     if not geometry:
@@ -342,7 +358,7 @@ def cmd_fit(args) -> int:
         _folder_of("--json", args.json)
     if args.save_scene:
         _folder_of("--save-scene", args.save_scene)
-    target = None if no_target else image.read_png(args.target)
+    target = None if no_target else image.read_image(args.target)
     kw = {}
     if geometry:
         kw["silhouette"] = None if args.silhouette is None else _silhouette(args.silhouette, scene)
@@ -350,21 +366,24 @@ def cmd_fit(args) -> int:
             "--silhouette-weight", 1.0 if args.silhouette_weight is None else args.silhouette_weight
         )
         kw["smoothness"] = _weight("--smoothness", 1.0 if args.smoothness is None else args.smoothness)
-    res = fit_mod.fit(scene, target, fit=names, solver=args.solver, starts=args.starts, max_steps=args.max_steps, **kw)
+    res = fit_mod.fit(
+        scene,
+        target,
+        fit=names,
+        solver=args.solver,
+        starts=args.starts,
+        max_steps=args.max_steps,
+        encoding=args.encoding,
+        loss=loss,
+        loss_scale=loss_scale,
+        **kw,
+    )
     # everything to write is made before the first file is: a mistake writes nothing
     doc = json.dumps(_json_ready(res.to_json()), indent=2, allow_nan=False) + "\n" if args.json else None
     saved = _scene_text(res.scene, args.save_scene, vertex_fit) if args.save_scene else None
-    print(f"{'parameter':16s} {'initial':>28s} {'fitted':>28s} {'std. error':>28s}")
-    for n in res.params:
-        print(f"{n:16s} {_fmt(res.initial[n]):>28s} {_fmt(res.params[n]):>28s} {_fmt(res.stderr[n]):>28s}")
-    status = "converged" if res.success else f"did not converge: {res.message}"
-    print(f"loss (MSE) {res.loss:.4g}, {res.steps} steps, {res.seconds:.2f} s, {status}")
-    fitted = image.to_unorm8(res.image)
-    paths = [image.write_png(out, fitted)]
-    if target is not None:
-        tgt8 = target[..., :3]
-        residual = np.clip(np.abs(fitted.astype(np.int16) - tgt8.astype(np.int16)) * 8, 0, 255).astype(np.uint8)
-        paths.append(image.write_png(os.path.splitext(out)[0] + "-residual.png", residual))
+    _print_params(res.params, res.initial, res.stderr)
+    _print_summary(res)
+    paths = _write_images(out, res.image, target, args.encoding)
     if doc is not None:
         paths.append(_write_atomic(args.json, doc))
     if saved is not None:
@@ -375,6 +394,112 @@ def cmd_fit(args) -> int:
     for path in paths:
         print(path)
     return 0 if res.success else 1
+
+
+def _fit_capture(args, names) -> int:
+    """``difflight fit --capture CAPTURE.toml``: a joint fit of the capture's images."""
+    import json
+
+    from . import fitting as fit_mod
+    from .capture import load_capture
+
+    for option, given in (
+        ("TARGET", args.target is not None),
+        ("SCENE", args.scene is not None),
+        ("--encoding", args.encoding != "linear"),
+        ("--save-scene", args.save_scene is not None),
+        ("--silhouette", args.silhouette is not None),
+    ):
+        if given:
+            raise InputError(
+                f"{option}: a capture brings its own targets, encodings and scenes; expected none with --capture"
+            )
+    if _overrides(args):
+        raise InputError("--capture: expected the capture file's values, got scene options (--model, --color, ...)")
+    loss, loss_scale = _loss_of(args)
+    _folder_of("-o", args.output)
+    if args.json:
+        _folder_of("--json", args.json)
+    capture = load_capture(args.capture)
+    split = {
+        k: [n.strip() for n in v.split(",") if n.strip()]
+        for k, v in (("shared", args.shared), ("per_image", args.per_image))
+        if v is not None
+    }
+    res = fit_mod.fit(
+        capture,
+        fit=names,
+        solver=args.solver,
+        starts=args.starts,
+        max_steps=args.max_steps,
+        loss=loss,
+        loss_scale=loss_scale,
+        **split,
+    )
+    doc = json.dumps(_json_ready(res.to_json()), indent=2, allow_nan=False) + "\n" if args.json else None
+    print(f"shared by the {len(capture.scenes)} images:")
+    _print_params(res.params, res.initial, res.stderr)
+    for i, v in enumerate(res.views, start=1):
+        print(f"image {i} ({os.path.basename(capture.paths[i - 1])}): loss {v.loss:.4g}")
+        if v.params:
+            _print_params(v.params, v.initial, v.stderr)
+    _print_summary(res)
+    stem, ext = os.path.splitext(args.output)
+    paths = []
+    for i, (v, t, e) in enumerate(zip(res.views, capture.targets, capture.encodings), start=1):
+        paths += _write_images(f"{stem}-{i}{ext or '.png'}", v.image, t, e)
+    if doc is not None:
+        paths.append(_write_atomic(args.json, doc))
+    for path in paths:
+        print(path)
+    return 0 if res.success else 1
+
+
+def _loss_of(args) -> tuple[str, float]:
+    """``--loss`` and ``--loss-scale``, checked (messages naming the options)."""
+    from .fitting import LOSSES
+
+    if args.loss not in LOSSES:
+        raise InputError(f"--loss: expected one of {', '.join(LOSSES)}, got {args.loss!r}")
+    if args.loss_scale is None:
+        return args.loss, 0.05
+    if args.loss == "l2":
+        raise InputError("--loss-scale: expected --loss huber or cauchy (l2 has no scale), got --loss l2")
+    if not (np.isfinite(args.loss_scale) and args.loss_scale > 0):
+        raise InputError(f"--loss-scale: expected a number > 0 (colour units, [0, 1]), got {args.loss_scale!r}")
+    return args.loss, float(args.loss_scale)
+
+
+def _print_params(params, initial, stderr) -> None:
+    print(f"{'parameter':16s} {'initial':>28s} {'fitted':>28s} {'std. error':>28s}")
+    for n in params:
+        print(f"{n:16s} {_fmt(initial[n]):>28s} {_fmt(params[n]):>28s} {_fmt(stderr[n]):>28s}")
+
+
+def _print_summary(res) -> None:
+    status = "converged" if res.success else f"did not converge: {res.message}"
+    print(f"loss (MSE) {res.loss:.4g}, {res.steps} steps, {res.seconds:.2f} s, {status}")
+    if res.saturated:
+        print(f"{res.saturated} saturated pixels (a channel at its top value) left out of the fit")
+    for w in res.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+
+
+def _write_images(out: str, fitted, target, encoding: str) -> list[str]:
+    """The fitted image at ``out`` (in the target's encoding) and, with a target, its residual
+    beside it (NAME-residual.png: |fitted - target| in 8 bits, times 8)."""
+    from . import image
+    from .target import linear_to_srgb
+
+    shown = linear_to_srgb(fitted) if encoding == "srgb" else fitted
+    fitted8 = image.to_unorm8(np.asarray(shown, np.float32))
+    paths = [image.write_png(out, fitted8)]
+    if target is not None:
+        t = np.asarray(target)[..., :3]
+        tgt8 = np.rint(t / 257.0).astype(np.uint8) if t.dtype == np.uint16 else t
+        residual = np.clip(np.abs(fitted8.astype(np.int16) - tgt8.astype(np.int16)) * 8, 0, 255).astype(np.uint8)
+        paths.append(image.write_png(os.path.splitext(out)[0] + "-residual.png", residual))
+    return paths
 
 
 def cmd_landscape(args) -> int:
@@ -501,11 +626,24 @@ def build_parser() -> argparse.ArgumentParser:
         help="compare with Chromium's WebGL (the difflight view page) instead of the EGL driver",
     )
     q.set_defaults(func=cmd_parity)
-    f = sub.add_parser("fit", help="fit material and light parameters to a target image")
+    f = sub.add_parser("fit", help="fit material and light parameters to a target image, or to several")
     f.add_argument(
-        "target", help="target PNG (RGBA: alpha is the mask); none: no colour target (a geometry fit to --silhouette)"
+        "target",
+        nargs="?",
+        help="target PNG (8 or 16 bits; RGBA: alpha is the mask) or JPEG; none: no colour target (a geometry fit "
+        "to --silhouette)",
     )
-    _scene_args(f)
+    _scene_args(f, nargs="?")
+    f.add_argument(
+        "--capture", metavar="CAPTURE.toml", help="a joint fit of a capture file's images (no TARGET, no SCENE)"
+    )
+    f.add_argument("--shared", help="with --capture: the parameters all images share (default: the material's)")
+    f.add_argument(
+        "--per-image", help="with --capture: the parameters each image has its own of (default: the light's)"
+    )
+    f.add_argument("--encoding", default="linear", help="the target's encoding: linear (default) | srgb (photographs)")
+    f.add_argument("--loss", default="l2", help="l2 (default) | huber | cauchy: robust to outliers")
+    f.add_argument("--loss-scale", type=float, help="huber and cauchy: their scale in colour units [0, 1] (0.05)")
     f.add_argument(
         "--fit",
         default="color,shininess",

@@ -23,11 +23,12 @@ import optimistix as optx
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .errors import InputError
-from .fitting import Problem, solve_batch, solver_of, target_and_mask
+from .fitting import Problem, solve_batch, solver_of
 from .image import read_png
 from .parameters import DEFAULT_FIT, check_fit_names, to_unconstrained, with_defaults
-from .pipeline import fixed_of, params_of
+from .pipeline import fixed_of, params_for
 from .scene import load_scene
+from .target import target_and_mask
 from .xla import jit
 
 
@@ -62,17 +63,21 @@ def _group_key(scene, names):
 
 @jit
 def _solve_rows(problem: Problem, u0):
-    """`solve_batch` on each row of (rows, devices, ...) arrays in turn (``problem.base``,
-    ``.target``, ``.mask`` and ``u0``), so that each device solves one fit at a time: given
+    """`solve_batch` on each row of (rows, devices, ...) arrays in turn (the one view's ``base``,
+    ``target``, ``mask`` and ``u0``), so that each device solves one fit at a time: given
     several, LAPACK's batched QR (jaxlib 0.10.2, in each Levenberg-Marquardt step) splits them into
     tasks for XLA's CPU thread pool and waits for them on a thread of that pool; with every device
     waiting so, no thread is left to run the tasks."""
 
+    (view,) = problem.views
+
     def row(r):
         base, target, mask, u = r
-        return solve_batch(dataclasses.replace(problem, base=base, target=target, mask=mask), u)
+        return solve_batch(
+            dataclasses.replace(problem, views=(dataclasses.replace(view, base=base, target=target, mask=mask),)), u
+        )
 
-    return jax.lax.map(row, (problem.base, problem.target, problem.mask, u0))
+    return jax.lax.map(row, (view.base, view.target, view.mask, u0))
 
 
 def _stack(items: list, shard: NamedSharding):
@@ -131,15 +136,13 @@ def fit_dataset(
         bases, tgts, masks, u0s = [], [], [], []
         for e, s in zip(entries, starts):
             tf, m = target_and_mask(s, read_png(os.path.join(root, e[target])), None)
-            base = params_of(s)
+            base = params_for(s, names)
             bases.append(base)
             tgts.append(tf)
             masks.append(m.astype(np.float32))
             u0s.append({n: to_unconstrained(n, base[n]) for n in names})
         base, tgt, mask = (_stack(x, shard) for x in (bases, tgts, masks))
-        problem = Problem(
-            config=cfg, names=names, solver=chosen, max_steps=max_steps, fixed=fixed, base=base, target=tgt, mask=mask
-        )
+        problem = Problem.single(cfg, names, chosen, max_steps, fixed, base, tgt, mask)
         natural, result, steps, rss = _solve_rows(problem, _stack(u0s, shard))
         ok = result == optx.RESULTS.successful
         if jax.process_count() > 1:  # several hosts: gather every host's shards (untested here: one host)

@@ -33,7 +33,7 @@ from .fp32 import normalize
 from .image import read_png
 from .memory import available_bytes
 from .parameters import BOUNDS, from_unconstrained, to_unconstrained
-from .pipeline import coverage, params_of, render_unorm8
+from .pipeline import coverage, params_for, render_unorm8
 from .scene import Scene, ShadingConfig
 
 
@@ -499,8 +499,8 @@ def setup(
     the baseline of nvdiffrast's ``antialias`` that `experiments.pose` measures it against."""
     if antialias not in ANTIALIAS:
         raise InputError(f"antialias: expected one of {', '.join(ANTIALIAS)}, got {antialias!r}")
-    from .fitting import target_and_mask
     from .parameters import check_fit_names
+    from .target import target_and_mask
 
     names = expand(names)
     geo_names = tuple(n for n in names if n in GEOMETRY_NAMES)
@@ -552,7 +552,7 @@ def setup(
         "fovy": start["fovy"],
         "vertices": np.zeros((len(scene.mesh.vertices), 3), np.float32),
     }
-    base = params_of(scene)
+    base = params_for(scene, mat_names)
     adj, wf = adjacency(scene.mesh.vertices, scene.mesh.faces)
     lap = (
         geo.laplacian(scene.mesh.faces, len(scene.mesh.vertices))

@@ -19,10 +19,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from .errors import InputError
-from .fitting import target_and_mask, target_to_device
 from .parameters import BY_NAME, SCALARS, VECTORS, read_by
 from .pipeline import fixed_of, params_of, shade
 from .scene import Scene
+from .target import target_and_mask, target_to_device
 from .xla import jit
 
 _COMPONENT = {"r": 0, "g": 1, "b": 2, "x": 0, "y": 1, "z": 2}

@@ -19,7 +19,7 @@ from . import clipping, fragments, raster
 from . import interpolate as interp_mod
 from .errors import InputError, outside_stacklevel
 from .image import finish, finish_unorm8
-from .parameters import PARAM_NAMES
+from .parameters import PARAM_NAMES, start_values
 from .reflect import REFLECTION, light_vector
 from .scene import Scene, ShadingConfig
 from .xla import ahead, jit
@@ -34,6 +34,15 @@ def params_of(scene: Scene) -> dict:
     ``light_position`` (3,) for a point light (world space).
     """
     return dict(scene.device["params"])  # transferred once per scene (`Scene.device`)
+
+
+def params_for(scene: Scene, names) -> dict:
+    """`params_of`, with the parameters ``names`` all present: a tied one the scene leaves None
+    (``specular``) at the value it follows, so that a fit moves it on its own."""
+    p = params_of(scene)
+    missing = [n for n in names if n not in p]
+    p.update({n: jax.device_put(v) for n, v in start_values(scene, missing).items()})
+    return p
 
 
 class Fixed(NamedTuple):

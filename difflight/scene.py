@@ -25,6 +25,7 @@ The file format (keys may be added; unknown keys give a warning naming them)::
     kind = "directional"           # or "point"
     direction = [2.0, -1.0, -1.0]  # the way the light travels
     position = [2.0, 2.0, 2.0]     # for a point light
+    intensity = 1.0                # scales the diffuse and specular terms (exposure)
     [material]
     model = "phong"                # lambert | phong | blinn | toon | minnaert
     interp = "phong"               # gouraud | phong | flat
@@ -34,6 +35,7 @@ The file format (keys may be added; unknown keys give a warning naming them)::
     k = 0.7
     toon_thresholds = [0.95, 0.5, 0.2]
     toon_levels = [1.0, 0.7, 0.2, 0.05]
+    # specular = [1.0, 1.0, 1.0]   # the highlight's colour; default: color (the lecture's)
 """
 
 from __future__ import annotations

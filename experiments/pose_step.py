@@ -52,9 +52,9 @@ def step_costs(scene: dl.Scene, rounds: int) -> tuple[float, float]:
     names = ("color", "shininess")
     tj, mj = fitting.target_to_device(*fitting.target_and_mask(scene, target))
     base = dl.params_of(scene)
-    problem = fitting.Problem(scene.shading, names, solver, 256, fixed_of(scene), base, tj, mj)
+    problem = fitting.Problem.single(scene.shading, names, solver, 256, fixed_of(scene), base, tj, mj)
     mat = {n: base[n] for n in names}
-    material = _median_ms(lambda: fitting._value_and_jacobian(problem, mat), rounds)
+    material = _median_ms(lambda: fitting._value_and_jacobian(problem.views[0], mat, "l2", 1.0), rounds)
     return pose, material
 
 

@@ -44,7 +44,7 @@ def test_gradient_matches_central_differences(model, interp, light):
     scene = small_scene(model, interp, light)
     fixed = pipeline.fixed_of(scene)
     cfg = scene.shading
-    p0 = pipeline.params_of(scene)
+    p0 = pipeline.params_for(scene, parameters.used_parameters(scene))  # the highlight's colour untied
     target = pipeline.shade(
         cfg,
         fixed,
@@ -57,7 +57,13 @@ def test_gradient_matches_central_differences(model, interp, light):
         },
     )
     names = sorted(parameters.used_parameters(scene))
-    p = {**p0, "shininess": jnp.float32(18.0), "k": jnp.float32(0.55), "ambient": jnp.array([0.05, 0.08, 0.02])}
+    p = {
+        **p0,
+        "shininess": jnp.float32(18.0),
+        "k": jnp.float32(0.55),
+        "ambient": jnp.array([0.05, 0.08, 0.02]),
+        "light_intensity": jnp.float32(0.9),
+    }
 
     def loss(q):
         return jnp.mean((pipeline.shade(cfg, fixed, q) - target) ** 2)
@@ -187,29 +193,29 @@ def test_a_fits_shading_and_a_batched_one_give_the_renders_values(model):
     )
     for interp in ("gouraud", "phong", "flat"):
         for light in ("directional", "point"):
+            specular = (0.9, 0.8, 0.3) if model in ("phong", "blinn") else None
             scene = dl.Scene(
                 mesh=dl.builtin("sphere"),
                 size=(40, 32),
-                material=dl.Material(model=model, interp=interp),
-                light=dl.Light(kind=light),
+                material=dl.Material(model=model, interp=interp, specular=specular),
+                light=dl.Light(kind=light, intensity=0.85),
                 camera=dl.Camera(eye=(0.0, 0.0, 1.9)),
             )  # near enough to clip
             f = dl.renderer(scene)
             want = np.asarray(f({}))
             base = pipeline.params_of(scene)
             names_l = names + (("light_direction",) if light == "directional" else ("light_position",))
+            names_l += ("light_intensity",)
             theta = {n: base[n] for n in names_l}
-            problem = F.Problem(
+            view = F.View(
                 scene.shading,
                 names_l,
-                F.solver_of("lm"),
-                1,
                 f.fixed,
                 base,
                 jnp.zeros(want.shape, jnp.float32),
                 jnp.ones(want.shape[:2], jnp.float32),
             )
-            _, _, img = jax.jit(F._value_and_jacobian)(problem, theta)
+            _, _, img = F._value_and_jacobian(view, theta, "l2", jnp.float32(1.0))
             np.testing.assert_array_equal(np.asarray(img), want, err_msg=f"{model}/{interp}/{light}: fit")
             batch = jax.jit(jax.vmap(f))({n: jnp.stack([base[n]] * 2) for n in names_l})
             np.testing.assert_array_equal(np.asarray(batch[1]), want, err_msg=f"{model}/{interp}/{light}: vmap")
@@ -246,9 +252,12 @@ def test_result_describes_the_returned_parameters(solver, names):
         assert res.loss == pytest.approx(float(np.mean((image - target) ** 2)), rel=1e-5)
         jac = jax.jacfwd(lambda p: (f(p) - target).reshape(-1))({n: jnp.asarray(res.params[n]) for n in names})
         J = np.concatenate([np.asarray(jac[n], np.float64).reshape(target.size, -1) for n in names], axis=1)
-        se = F._standard_errors(names, res.params, J.T @ J, res.loss * target.size, target.size)
-        for n in names:
-            np.testing.assert_allclose(res.stderr[n], se[n], rtol=1e-3, err_msg=f"{solver} {n} after {steps} steps")
+        se, warns = F._standard_errors(
+            [(n, n, res.params[n]) for n in names], J.T @ J, res.loss * target.size, target.size
+        )
+        assert warns == [] and res.warnings == ()
+        for n, e in zip(names, se):
+            np.testing.assert_allclose(res.stderr[n], e, rtol=1e-3, err_msg=f"{solver} {n} after {steps} steps")
 
 
 def test_second_fit_does_not_compile_again():
