@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
 import time
 import warnings
 
@@ -149,7 +150,10 @@ class View(eqx.Module):
     (`difflight.pipeline.fixed_of`). base: every parameter the shading reads, a dict as
     `difflight.params_of` returns; the fitted ones are replaced by the solve's. target: (H, W, 3)
     float32, linear, in [0, 1], top row first. mask: (H, W) float32, 1 where a pixel is fitted
-    and 0 elsewhere (`difflight.target.target_to_device`).
+    and 0 elsewhere (`difflight.target.target_to_device`). members: the indices of the images
+    it stands for: one, or several that share the geometry and view (the same object under
+    other lights), whose base, target and mask then carry a leading axis, one row per image, and
+    which are shaded as one `jax.vmap`: one copy of the shading to compile, not one per image.
     """
 
     config: ShadingConfig = eqx.field(static=True)
@@ -158,6 +162,7 @@ class View(eqx.Module):
     base: dict
     target: jax.Array
     mask: jax.Array
+    members: tuple[int, ...] = eqx.field(static=True, default=(0,))
 
 
 class Problem(eqx.Module):
@@ -208,9 +213,36 @@ def _value_and_jacobian(view: View, theta, loss: str, scale):
     return psi, {n: dpsi[:, None] * jac[n].reshape(r.shape[0], -1) for n in view.names}, img
 
 
+def _view_value_and_jacobian(view: View, per: list[dict], loss: str, scale):
+    """`_value_and_jacobian` of a `View`, at the parameters ``per`` of every image: of its
+    images' rows (a leading axis) where it stands for several."""
+    if len(view.members) == 1:
+        return _value_and_jacobian(view, per[view.members[0]], loss, scale)
+    theta = _stacked([per[i] for i in view.members])
+
+    def one(base, target, mask, th):
+        return _value_and_jacobian(dataclasses.replace(view, base=base, target=target, mask=mask), th, loss, scale)
+
+    return jax.vmap(one)(view.base, view.target, view.mask, theta)
+
+
+def _stacked(dicts: list[dict]) -> dict:
+    return {n: jnp.stack([d[n] for d in dicts]) for n in dicts[0]}
+
+
 def _per_view(problem: Problem, theta) -> list[dict]:
-    """The parameters of each view: the shared ones with the view's own."""
+    """The parameters of each image: the shared ones with the image's own."""
     return [{**theta["shared"], **own} for own in theta["own"]]
+
+
+def _by_image(problem: Problem, groups) -> list:
+    """A value per `View` of ``problem`` (``groups``: numpy, a leading axis where a view stands
+    for several images) as one per image, in the images' order."""
+    out = [None] * sum(len(v.members) for v in problem.views)
+    for view, g in zip(problem.views, groups):
+        for j, i in enumerate(view.members):
+            out[i] = g if len(view.members) == 1 else jax.tree.map(lambda a, j=j: a[j], g)
+    return out
 
 
 def _residual_fn(problem: Problem):
@@ -235,12 +267,10 @@ def _residual_fn(problem: Problem):
         }
 
     def summary(theta):
-        out = [
-            _value_and_jacobian(view, th, problem.loss, problem.loss_scale)
-            for view, th in zip(problem.views, _per_view(problem, theta))
-        ]
-        r = jnp.concatenate([o[0] for o in out]) if len(out) > 1 else out[0][0]
-        rss_views = tuple(jnp.sum(o[0] * o[0]) for o in out)
+        per = _per_view(problem, theta)
+        out = [_view_value_and_jacobian(view, per, problem.loss, problem.loss_scale) for view in problem.views]
+        r = jnp.concatenate([o[0].reshape(-1) for o in out]) if len(out) > 1 else out[0][0].reshape(-1)
+        rss_views = tuple(jnp.sum(o[0] * o[0], axis=-1) for o in out)  # per view: one, or one per image
         return r, (jnp.sum(r * r), rss_views, tuple(o[1] for o in out), tuple(o[2] for o in out))
 
     @jax.custom_jvp
@@ -254,10 +284,16 @@ def _residual_fn(problem: Problem):
         r, aux = summary(theta)
         # products and sums, not a matrix product: its transpose (for optimistix's gradient) would
         # be a matrix product along the residuals, which XLA's CPU backend computes slowly
-        drs = [
-            sum(jnp.sum(jac[n] * d[n].reshape(1, -1), axis=1) for n in view.names)
-            for view, jac, d in zip(problem.views, aux[2], _per_view(problem, dtheta))
-        ]
+        per = _per_view(problem, dtheta)
+        drs = []
+        for view, jac in zip(problem.views, aux[2]):
+            if len(view.members) == 1:
+                d = per[view.members[0]]
+                drs.append(sum(jnp.sum(jac[n] * d[n].reshape(1, -1), axis=1) for n in view.names))
+            else:
+                d = _stacked([per[i] for i in view.members])
+                k = len(view.members)
+                drs.append(sum(jnp.sum(jac[n] * d[n].reshape(k, 1, -1), axis=2) for n in view.names).reshape(-1))
         dr = jnp.concatenate(drs) if len(drs) > 1 else drs[0]
         return (r, aux), (dr, jax.tree.map(jnp.zeros_like, aux))
 
@@ -685,12 +721,18 @@ def fit(
     inits = [{n: np.asarray(bases[0][n], np.float32) for n in shared_names}]
     inits += [{n: spread_start(n, bases[0][n], rng) for n in shared_names} for _ in range(starts - 1)]
     inits = [{"shared": i, "own": own0} for i in inits]
-    # the solve is traced while the per-pixel geometry compiles
-    ahead_fixed = [fixed_ahead(s) for s in scenes]
+    # images of one geometry and view (the object under other lights) are one View, shaded as
+    # one vmap; the solve is traced while the per-pixel geometry compiles, once per View
+    groups: dict = {}
+    for i, s in enumerate(scenes):
+        key = (s.shading, own_names[i], _geometry_key(s)) if several else i
+        groups.setdefault(key, []).append(i)
+    ahead_fixed = [fixed_ahead(scenes[idx[0]]) for idx in groups.values()]
     views = tuple(
-        View(s.shading, shared_names + own, info, b, *target_to_device(t.image, t.mask))
-        for s, (info, _), b, t, own in zip(scenes, ahead_fixed, bases, loaded, own_names)
-    )
+        _view(scenes[idx[0]].shading, shared_names + own_names[idx[0]], info, [bases[i] for i in idx],
+              [loaded[i] for i in idx], tuple(idx))
+        for idx, (info, _) in zip(groups.values(), ahead_fixed)
+    )  # fmt: skip
     problem = Problem(views, shared_names, own_names, solver, max_steps, loss, jnp.float32(loss_scale))
     _, solve_compiled = ahead(_solve, problem, inits[0])
     problem = dataclasses.replace(
@@ -709,6 +751,7 @@ def fit(
         if best is None or rss < best[0]:
             best = (rss, init, natural, result, bool(ok), int(steps), rss_views, jacs, images)
     rss, init, natural, result, success, steps, rss_views, jacs, images = best
+    rss_views, jacs, images = (_by_image(problem, jax.device_get(x)) for x in (rss_views, jacs, images))
     n_views = [int(t.mask.sum()) * 3 for t in loaded]
     stderr, warns = _joint_errors(shared_names, natural, jacs, rss, sum(n_views), several)
     for w in warns:
@@ -746,6 +789,34 @@ def fit(
         warnings=tuple(warns),
         views=view_results,
     )
+
+
+def _geometry_key(scene: Scene):
+    """What a scene's per-pixel geometry and view depend on (its `difflight.pipeline.Fixed`):
+    the mesh's arrays, the pose, the camera, the size and the background."""
+    m = scene.mesh
+    digest = hashlib.sha1()
+    for a in (m.vertices, m.faces, m.normals):
+        digest.update(np.ascontiguousarray(a).tobytes())
+    return (
+        digest.hexdigest(),
+        scene.size,
+        scene.camera,
+        scene.translate,
+        scene.rotate_deg,
+        scene.scale,
+        scene.background,
+    )
+
+
+def _view(config, names, fixed, bases, targets, members) -> View:
+    """The `View` of the images ``members`` (their parameters ``bases`` and `Target` s), which
+    share ``fixed``: rows stacked on the host where there are several."""
+    if len(members) == 1:
+        return View(config, names, fixed, bases[0], *target_to_device(targets[0].image, targets[0].mask), members)
+    base = {n: jax.device_put(np.stack([np.asarray(b[n]) for b in bases])) for n in bases[0]}
+    target, mask = target_to_device(np.stack([t.image for t in targets]), np.stack([t.mask for t in targets]))
+    return View(config, names, fixed, base, target, mask, members)
 
 
 def _joint_errors(shared, natural, jacs, rss, n_obs, several) -> tuple[tuple[dict, list[dict]], list[str]]:

@@ -110,7 +110,11 @@ def test_a_light_of_known_intensity_separates_colour_from_another_lights_intensi
 
 
 def test_per_image_parameters_take_one_value_per_image():
-    truth = sphere_views()
+    """Three images, the first and last of one geometry (shaded together) and the middle one
+    turned: each image's own light comes back, in the images' order."""
+    a, b = sphere_views()
+    turned = dataclasses.replace(a, rotate_deg=(0.0, 40.0, 0.0), light=dl.Light(direction=(0.3, -1.0, -1.0)))
+    truth = [a, turned, b]
     targets = [dl.render_unorm8(s) for s in truth]
     start = [dataclasses.replace(s, light=dataclasses.replace(s.light, direction=(0.5, -1.0, -1.0))) for s in truth]
     start = [s.with_overrides(color=(0.5, 0.5, 0.5)) for s in start]
