@@ -2,7 +2,7 @@
 
     python -m experiments.pbr [--objects sphere,teapot] [--bsdfs diffuse,plastic,roughplastic]
         [--models lambert,phong,blinn,toon,minnaert] [--size 128] [--spp 2048] [--max-depth 6]
-        [--cache DIR] [--json OUT] [--figure PNG]
+        [--starts 1] [--cache DIR] [--json OUT] [--figure PNG]
 
 The lecture's ex11_01 set-up (camera at (0, 0, 3), fovy 45, the point light at (2, 2, 2); the
 teapot turned (20, -30, 0), the unit sphere unturned) is rendered by Mitsuba 3 (``llvm_ad_rgb``,
@@ -72,7 +72,7 @@ FIT = {
 # scale shared by both, so it has one free parameter fewer than it has numbers.
 DEGENERATE = {"toon": 1}
 START = {"color": (0.5, 0.5, 0.5), "ambient": (0.02, 0.02, 0.02)}  # and the lecture's shininess, k, levels
-STARTS = 3
+STARTS = 1  # measured: 3 spread starts gave the same RMSE, to 1e-4/255, in all 40 fits of the plastic images
 
 
 # --- the scene, as difflight and as Mitsuba see it -------------------------------------------
@@ -386,15 +386,16 @@ def n_params(model: str, res) -> int:
     return sum(int(np.size(v)) for v in res.params.values()) - DEGENERATE.get(model, 0)
 
 
-def fit_models(scene: dl.Scene, target: np.ndarray, mask: np.ndarray, models=tuple(FIT)) -> dict:
-    """Each of ``models`` fitted to ``target`` (linear, clipped to [0, 1] here) on ``mask``:
-    {model: {params, loss, rmse (1/255), bic, p, steps, success, image}}."""
+def fit_models(scene: dl.Scene, target: np.ndarray, mask: np.ndarray, models=tuple(FIT), starts=None) -> dict:
+    """Each of ``models`` fitted to ``target`` (linear, clipped to [0, 1] here) on ``mask``,
+    from `START` and ``starts`` starts in all (default `STARTS`): {model: {params, loss, rmse
+    (1/255), bic, p, steps, success, image}}."""
     n = int(mask.sum()) * 3
     t = np.clip(target, 0.0, 1.0).astype(np.float32)
     out = {}
     for m in models:
         start = scene.with_overrides(model=m, **{k: v for k, v in START.items() if k in FIT[m]})
-        res = dl.fit(start, t, fit=list(FIT[m]), mask=mask, starts=STARTS, progress=False)
+        res = dl.fit(start, t, fit=list(FIT[m]), mask=mask, starts=starts or STARTS, progress=False)
         p = n_params(m, res)
         out[m] = {
             "params": {k: np.asarray(v).tolist() for k, v in res.params.items()},
@@ -437,15 +438,15 @@ def geometry(img: Image) -> dict:
 GRAZING = 0.3  # cos of the angle to the eye below which a pixel is "grazing"
 
 
-def analyse(img: Image, models=tuple(FIT)) -> dict:
+def analyse(img: Image, models=tuple(FIT), starts=None) -> dict:
     """Everything the tables print for one image (arrays for the figure under ``_``)."""
     mask = fit_mask(img)
     n = int(mask.sum())
-    fits = fit_models(img.scene, img.rgb, mask, models)
+    fits = fit_models(img.scene, img.rgb, mask, models, starts)
     b = best(fits)
     fo = falloff(img)
     flat = img.rgb * fo[..., None]  # the 1/r^2 divided out: exact for direct light
-    fits_flat = fit_models(img.scene, flat, mask, models)
+    fits_flat = fit_models(img.scene, flat, mask, models, starts)
     g = geometry(img)
     indirect = (img.rgb - img.direct)[mask]
     # the grazing pixels, lit and away from the highlight, against the falloff-free Lambert fit
@@ -653,6 +654,7 @@ def main(argv=None) -> int:
     ap.add_argument("--models", default=",".join(FIT), help="the lecture's models to fit (lambert is always one)")
     ap.add_argument("--size", type=int, default=SIZE)
     ap.add_argument("--spp", type=int, default=SPP, help="samples per pixel of each of the two renders")
+    ap.add_argument("--starts", type=int, default=STARTS, help="starts per fit (difflight.fit's multi-start)")
     ap.add_argument("--max-depth", type=int, default=MAX_DEPTH, help="the path integrator's (3: one bounce)")
     ap.add_argument("--cache", default=os.path.join(OUT, "pbr"), help="the folder renders are cached in")
     ap.add_argument("--json", help="write the numbers here")
@@ -664,7 +666,12 @@ def main(argv=None) -> int:
         models = _names(args.models, tuple(FIT), "--models")
         if "lambert" not in models:
             models.insert(0, "lambert")
-        for name, v, lo in (("--size", args.size, 8), ("--spp", args.spp, 1), ("--max-depth", args.max_depth, 2)):
+        for name, v, lo in (
+            ("--size", args.size, 8),
+            ("--spp", args.spp, 1),
+            ("--starts", args.starts, 1),
+            ("--max-depth", args.max_depth, 2),
+        ):
             if v < lo:
                 raise ValueError(f"{name}: expected an integer >= {lo}, got {v}")
         if os.path.exists(args.cache) and not os.path.isdir(args.cache):
@@ -684,7 +691,7 @@ def main(argv=None) -> int:
         for bsdf in bsdfs:
             img = image(obj, bsdf, args.size, args.spp, args.max_depth, args.cache)
             images[img.name] = img
-            rows.append(analyse(img, models))
+            rows.append(analyse(img, models, args.starts))
     worst = max(r["noise"]["target"] for r in rows)
     worst_one = max(r["noise"]["one_render"] for r in rows)
     print(
@@ -711,6 +718,7 @@ def main(argv=None) -> int:
             "seeds": list(SEEDS),
             "max_depth": args.max_depth,
             "fit": {m: list(FIT[m]) for m in models},
+            "starts": args.starts,
             "images": [clean(r) for r in rows],
         }
         with open(args.json, "w") as fh:
