@@ -436,6 +436,17 @@ def geometry(img: Image) -> dict:
 
 
 GRAZING = 0.3  # cos of the angle to the eye below which a pixel is "grazing"
+MIXED = 0.99  # a pixel's mean shading normal shorter than this mixes surfaces (16 degrees apart, half and half)
+
+
+def near(m: np.ndarray) -> np.ndarray:
+    """(H, W) bool: ``m`` and its 4-neighbours."""
+    out = m.copy()
+    out[1:] |= m[:-1]
+    out[:-1] |= m[1:]
+    out[:, 1:] |= m[:, :-1]
+    out[:, :-1] |= m[:, 1:]
+    return out
 
 
 def analyse(img: Image, models=tuple(FIT), starts=None) -> dict:
@@ -480,6 +491,23 @@ def analyse(img: Image, models=tuple(FIT), starts=None) -> dict:
         "rmse_off": rmse_on(fits[b], img.rgb, off),
         "rmse_off_falloff_divided": rmse_on(fits_flat[best(fits_flat)], flat, off),
     }
+    # what is left off the shadows (1/r^2 divided out), by where it is: pixels that mix surfaces
+    # (occlusion edges, creases: Mitsuba averages them, difflight shades the pixel centre),
+    # pixels next to a shadowed one (the shadow map is per pixel), the rest
+    sq = ((np.clip(flat, 0, 1) - fits_flat[best(fits_flat)]["image"]) ** 2).sum(axis=-1)
+    mixed = (np.linalg.norm(img.normal, axis=-1) < MIXED) & off
+    by_shadow = near(shade) & off
+    by_shadow &= ~mixed
+    rest = off & ~mixed & ~by_shadow
+    total = float(sq[off].sum())
+    split = {
+        "mixed_px": int(mixed.sum()),
+        "mixed_share": float(sq[mixed].sum()) / total,
+        "by_shadow_px": int(by_shadow.sum()),
+        "by_shadow_share": float(sq[by_shadow].sum()) / total,
+        "rest_px": int(rest.sum()),
+        "rest_rmse": math.sqrt(float(sq[rest].sum()) / (3 * max(int(rest.sum()), 1))) * 255.0,
+    }
     return {
         "image": img.name,
         "object": img.obj,
@@ -510,6 +538,7 @@ def analyse(img: Image, models=tuple(FIT), starts=None) -> dict:
         else float("nan"),
         "highlight": highlight,
         "shadows": shadows,
+        "residual_split": split,
         "_mask": mask,
     }
 
@@ -561,6 +590,7 @@ def tables(rows: list[dict], models, out=print) -> None:
         "| indirect mean / RMS / max (1/255) | indirect share | shadowed px | best RMSE off them (1/r^2 divided out) |"
     )
     out("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    split_rows = []
     for r in rows:
         a, ind, sd = r["alignment"], r["indirect"], r["shadows"]
         out(
@@ -570,6 +600,20 @@ def tables(rows: list[dict], models, out=print) -> None:
             f"| {ind['mean']:.2f} / {ind['rms']:.2f} / {ind['max']:.1f} | {max(ind['share'], 0.0):.1%} "
             f"| {sd['pixels']} | {sd['rmse_off']:.2f} ({sd['rmse_off_falloff_divided']:.2f}) |"
         )
+        sp = r["residual_split"]
+        split_rows.append(
+            f"| {r['image']} | {sp['mixed_px']}, {sp['mixed_share']:.0%} "
+            f"| {sp['by_shadow_px']}, {sp['by_shadow_share']:.0%} | {sp['rest_px']}, {sp['rest_rmse']:.2f} |"
+        )
+    out(
+        "\nWhere the best fit's squared residual off the shadows is (1/r^2 divided out): on pixels that mix "
+        f"surfaces (occlusion edges, creases: the mean of the pixel's normals shorter than {MIXED:g}), next to a "
+        "shadowed pixel, and the RMSE (1/255) on the rest:\n"
+    )
+    out("| image | mixed pixels: px, share | next to a shadow: px, share | rest: px, RMSE |")
+    out("|---|---|---|---|")
+    for line in split_rows:
+        out(line)
     out(
         f"\nGrazing (cos to the eye < {GRAZING}) against facing (> 0.8) pixels, lit and off the highlight: the "
         "image over Lambert's fit, 1/r^2 divided out (Fresnel's 1 - F predicts for a plastic); the highlight "
