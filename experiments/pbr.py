@@ -508,6 +508,9 @@ def analyse(img: Image, models=tuple(FIT), starts=None) -> dict:
         "rest_px": int(rest.sum()),
         "rest_rmse": math.sqrt(float(sq[rest].sum()) / (3 * max(int(rest.sum()), 1))) * 255.0,
     }
+    # Lambert again, 1/r^2 divided out, on the pixels the lecture's models can describe: off the
+    # shadows, their neighbours and the mixed pixels
+    clean = fit_models(img.scene, flat, mask & ~near(shade) & ~mixed, ("lambert",), starts)["lambert"]
     return {
         "image": img.name,
         "object": img.obj,
@@ -539,6 +542,7 @@ def analyse(img: Image, models=tuple(FIT), starts=None) -> dict:
         "highlight": highlight,
         "shadows": shadows,
         "residual_split": split,
+        "lambert_clean": {k: v for k, v in clean.items() if k != "image"},
         "_mask": mask,
     }
 
@@ -572,14 +576,16 @@ def tables(rows: list[dict], models, out=print) -> None:
     out("\nThe colour recovered (C), beside Mitsuba's:\n")
     out(
         "| image | diffuse_reflectance | Mitsuba's diffuse albedo, normal incidence | Lambert's C | best model's C "
-        "| Lambert's C, 1/r^2 divided out |"
+        "| Lambert's C, 1/r^2 divided out | the same, off shadows and mixed pixels: C, ambient A (RMSE) |"
     )
-    out("|---|---|---|---|---|---|")
+    out("|---|---|---|---|---|---|---|")
     for r in rows:
+        c = r["lambert_clean"]
         out(
             f"| {r['image']} | {_rgb(r['reflectance'])} | {_rgb(r['diffuse_albedo'])} "
             f"| {_rgb(r['fits']['lambert']['params']['color'])} | {_rgb(r['fits'][r['best']]['params']['color'])} "
-            f"({r['best']}) | {_rgb(r['fits_falloff_divided']['lambert']['params']['color'])} |"
+            f"({r['best']}) | {_rgb(r['fits_falloff_divided']['lambert']['params']['color'])} "
+            f"| {_rgb(c['params']['color'])}, A {_rgb(c['params']['ambient'])} ({c['rmse']:.2f}) |"
         )
     out(
         "\nThe images: fitted pixels, saturated (any channel > 1, clipped), brightest value, noise of the target, "
