@@ -42,6 +42,7 @@ import os
 import shutil
 import sys
 import tempfile
+import warnings
 
 import numpy as np
 
@@ -59,15 +60,19 @@ SIZE, SPP, MAX_DEPTH = 128, 2048, 6
 SEEDS = (0, 1)  # two independent renders: their mean is the target, their difference the noise
 AOV_SPP = 16
 RECIPE = 2  # bump when the way an image is made changes: part of the cache key
-# The parameters fitted, per model (the light is known). A new fitted parameter (a specular
-# colour, once difflight has one) is a name added here.
+# The parameters fitted, per model (the light is known): the lecture's five, whose highlight has
+# the colour C, and (asked for by --models) Phong and Blinn with a highlight colour of its own
+# (difflight's material.specular: a plastic's coat reflects white).
 FIT = {
     "lambert": ("color", "ambient"),
     "phong": ("color", "ambient", "shininess"),
     "blinn": ("color", "ambient", "shininess"),
     "toon": ("color", "ambient", "toon_levels"),
     "minnaert": ("color", "ambient", "k"),
+    "phong+specular": ("color", "ambient", "shininess", "specular"),
+    "blinn+specular": ("color", "ambient", "shininess", "specular"),
 }
+LECTURE = ("lambert", "phong", "blinn", "toon", "minnaert")  # the default --models
 # Directions in parameter space the image does not see: toon's colour times its levels is one
 # scale shared by both, so it has one free parameter fewer than it has numbers.
 DEGENERATE = {"toon": 1}
@@ -386,16 +391,18 @@ def n_params(model: str, res) -> int:
     return sum(int(np.size(v)) for v in res.params.values()) - DEGENERATE.get(model, 0)
 
 
-def fit_models(scene: dl.Scene, target: np.ndarray, mask: np.ndarray, models=tuple(FIT), starts=None) -> dict:
+def fit_models(scene: dl.Scene, target: np.ndarray, mask: np.ndarray, models=LECTURE, starts=None) -> dict:
     """Each of ``models`` fitted to ``target`` (linear, clipped to [0, 1] here) on ``mask``,
     from `START` and ``starts`` starts in all (default `STARTS`): {model: {params, loss, rmse
     (1/255), bic, p, steps, success, image}}."""
-    n = int(mask.sum()) * 3
     t = np.clip(target, 0.0, 1.0).astype(np.float32)
     out = {}
     for m in models:
-        start = scene.with_overrides(model=m, **{k: v for k, v in START.items() if k in FIT[m]})
-        res = dl.fit(start, t, fit=list(FIT[m]), mask=mask, starts=starts or STARTS, progress=False)
+        start = scene.with_overrides(model=m.split("+")[0], **{k: v for k, v in START.items() if k in FIT[m]})
+        with warnings.catch_warnings():  # toon's C times its levels, counted in `DEGENERATE`: not printed
+            warnings.simplefilter("ignore", UserWarning)
+            res = dl.fit(start, t, fit=list(FIT[m]), mask=mask, starts=starts or STARTS, progress=False)
+        n = (int(mask.sum()) - res.saturated) * 3  # a clipped pixel (1.0 in a channel) is left out
         p = n_params(m, res)
         out[m] = {
             "params": {k: np.asarray(v).tolist() for k, v in res.params.items()},
@@ -449,7 +456,7 @@ def near(m: np.ndarray) -> np.ndarray:
     return out
 
 
-def analyse(img: Image, models=tuple(FIT), starts=None) -> dict:
+def analyse(img: Image, models=LECTURE, starts=None) -> dict:
     """Everything the tables print for one image (arrays for the figure under ``_``)."""
     mask = fit_mask(img)
     n = int(mask.sum())
@@ -701,7 +708,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.pbr", description=__doc__.splitlines()[0])
     ap.add_argument("--objects", default=",".join(OBJECTS), help=f"among {', '.join(OBJECTS)}")
     ap.add_argument("--bsdfs", default=",".join(BSDFS), help=f"among {', '.join(BSDFS)}")
-    ap.add_argument("--models", default=",".join(FIT), help="the lecture's models to fit (lambert is always one)")
+    ap.add_argument(
+        "--models",
+        default=",".join(LECTURE),
+        help=f"the models to fit, among {', '.join(FIT)} (lambert is always one)",
+    )
     ap.add_argument("--size", type=int, default=SIZE)
     ap.add_argument("--spp", type=int, default=SPP, help="samples per pixel of each of the two renders")
     ap.add_argument("--starts", type=int, default=STARTS, help="starts per fit (difflight.fit's multi-start)")
