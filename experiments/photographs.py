@@ -16,8 +16,9 @@ photographs"):
 4. **Saturation.** A clipped highlight (shininess 10, colour near 1) and the same object half
    as bright, both under noise.
 5. **Outliers.** 5% of the pixels replaced by random colours: l2, huber and cauchy.
-6. **Compilation.** A joint fit of eight 128x128 images: seconds cold (this process's first)
-   and warm, and how many programs a second joint fit of other targets compiles (none).
+6. **Compilation and cost.** A joint fit of eight 128x128 images: seconds cold (this
+   process's first) and warm, how many programs a second joint fit of other targets compiles
+   (none), and the time of a step for 1, 2, 4 and 8 images.
 """
 
 from __future__ import annotations
@@ -223,7 +224,20 @@ def compilation(rng) -> dict:
         f"\njoint fit of 8 images at 128x128: {cold:.2f} s in this process first ({first} programs compiled), "
         f"{warm:.3f} s for other targets ({again} programs compiled)"
     )
-    return {"cold_s": cold, "warm_s": warm, "compiled_first": first, "compiled_again": again}
+    # the cost of a step against the number of images: each a warm fit, the median of 3
+    per_step = {}
+    print("\n| images (128x128) | ms per step (warm) |\n|---|---|")
+    for n in (1, 2, 4, 8):
+        targets = [quantized(i, rng) for i in images[:n]]
+        dl.fit(start[:n] if n > 1 else start[0], targets if n > 1 else targets[0], fit=["color", "shininess"])
+        times = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            res = dl.fit(start[:n] if n > 1 else start[0], targets if n > 1 else targets[0], fit=["color", "shininess"])
+            times.append((time.perf_counter() - t0) / max(res.steps, 1))
+        per_step[n] = 1000 * float(np.median(times))
+        print(f"| {n} | {per_step[n]:.1f} |")
+    return {"cold_s": cold, "warm_s": warm, "compiled_first": first, "compiled_again": again, "ms_per_step": per_step}
 
 
 def main(argv=None) -> int:
