@@ -305,7 +305,6 @@ def _write_atomic(path: str, data) -> str:
 
 
 def cmd_fit(args) -> int:
-    import json
 
     from . import fitting as fit_mod
     from . import image
@@ -366,20 +365,9 @@ def cmd_fit(args) -> int:
             "--silhouette-weight", 1.0 if args.silhouette_weight is None else args.silhouette_weight
         )
         kw["smoothness"] = _weight("--smoothness", 1.0 if args.smoothness is None else args.smoothness)
-    res = fit_mod.fit(
-        scene,
-        target,
-        fit=names,
-        solver=args.solver,
-        starts=args.starts,
-        max_steps=args.max_steps,
-        encoding=args.encoding,
-        loss=loss,
-        loss_scale=loss_scale,
-        **kw,
-    )
+    res = fit_mod.fit(scene, target, fit=names, encoding=args.encoding, **_solve_options(args, loss, loss_scale), **kw)
     # everything to write is made before the first file is: a mistake writes nothing
-    doc = json.dumps(_json_ready(res.to_json()), indent=2, allow_nan=False) + "\n" if args.json else None
+    doc = _json_text(args, res)
     saved = _scene_text(res.scene, args.save_scene, vertex_fit) if args.save_scene else None
     _print_params(res.params, res.initial, res.stderr)
     _print_summary(res)
@@ -398,7 +386,6 @@ def cmd_fit(args) -> int:
 
 def _fit_capture(args, names) -> int:
     """``difflight fit --capture CAPTURE.toml``: a joint fit of the capture's images."""
-    import json
 
     from . import fitting as fit_mod
     from .capture import load_capture
@@ -426,17 +413,8 @@ def _fit_capture(args, names) -> int:
         for k, v in (("shared", args.shared), ("per_image", args.per_image))
         if v is not None
     }
-    res = fit_mod.fit(
-        capture,
-        fit=names,
-        solver=args.solver,
-        starts=args.starts,
-        max_steps=args.max_steps,
-        loss=loss,
-        loss_scale=loss_scale,
-        **split,
-    )
-    doc = json.dumps(_json_ready(res.to_json()), indent=2, allow_nan=False) + "\n" if args.json else None
+    res = fit_mod.fit(capture, fit=names, **_solve_options(args, loss, loss_scale), **split)
+    doc = _json_text(args, res)
     print(f"shared by the {len(capture.scenes)} images:")
     _print_params(res.params, res.initial, res.stderr)
     for i, v in enumerate(res.views, start=1):
@@ -453,6 +431,24 @@ def _fit_capture(args, names) -> int:
     for path in paths:
         print(path)
     return 0 if res.success else 1
+
+
+def _solve_options(args, loss: str, loss_scale: float) -> dict:
+    """`difflight.fit`'s solver, starts, step limit and loss from the command line."""
+    return {
+        "solver": args.solver,
+        "starts": args.starts,
+        "max_steps": args.max_steps,
+        "loss": loss,
+        "loss_scale": loss_scale,
+    }
+
+
+def _json_text(args, res) -> str | None:
+    """``--json``'s text for the `FitResult` ``res`` (None without ``--json``): strict JSON."""
+    import json
+
+    return json.dumps(_json_ready(res.to_json()), indent=2, allow_nan=False) + "\n" if args.json else None
 
 
 def _loss_of(args) -> tuple[str, float]:

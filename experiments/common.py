@@ -20,6 +20,16 @@ def torus(model: str = "phong", interp: str = "phong", size: int = 128) -> dl.Sc
     return dl.preset("ex11_02").with_overrides(model=model, interp=interp, size=(size, size))
 
 
+def write_json(path: str, doc, indent: int = 2) -> str:
+    """Write ``doc`` as JSON to ``path``, print the path, and return it."""
+    import json
+
+    with open(path, "w") as fh:
+        json.dump(doc, fh, indent=indent)
+    print(path)
+    return path
+
+
 def pyplot():
     import matplotlib
 

@@ -50,7 +50,7 @@ import difflight as dl
 from difflight import camera as cam
 
 from . import mitsuba_pose
-from .common import OUT, pyplot, save_figure
+from .common import OUT, pyplot, save_figure, write_json
 
 OBJECTS = ("sphere", "teapot")
 BSDFS = ("diffuse", "plastic", "roughplastic")
@@ -782,9 +782,7 @@ def main(argv=None) -> int:
             "starts": args.starts,
             "images": [clean(r) for r in rows],
         }
-        with open(args.json, "w") as fh:
-            json.dump(doc, fh, indent=1)
-        print(args.json)
+        write_json(args.json, doc, indent=1)
     return 0
 
 

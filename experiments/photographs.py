@@ -25,13 +25,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import time
 
 import numpy as np
 
 import difflight as dl
 from difflight.target import linear_to_srgb
+
+from .common import write_json
 
 SIGMA = 2 / 255
 DIRECTIONS = [(np.cos(a), np.sin(a), -1.3) for a in np.linspace(0.0, 2 * np.pi, 8, endpoint=False)]
@@ -260,9 +261,7 @@ def main(argv=None) -> int:
     doc["saturation"] = saturation(args.size, rng)
     doc["outliers"] = outliers(args.size, rng)
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(doc, fh, indent=2)
-        print(args.json)
+        write_json(args.json, doc, indent=2)
     return 0
 
 
