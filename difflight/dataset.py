@@ -26,7 +26,7 @@ from .errors import InputError
 from .fitting import Problem, solve_batch, solver_of
 from .image import read_png
 from .parameters import DEFAULT_FIT, check_fit_names, to_unconstrained, with_defaults
-from .pipeline import fixed_of, params_for
+from .pipeline import fixed_of, geometry_key, params_for
 from .scene import load_scene
 from .target import target_and_mask
 from .xla import jit
@@ -48,17 +48,7 @@ def _load_manifest(root: str) -> dict:
 
 
 def _group_key(scene, names):
-    return (
-        scene.shading,
-        tuple(names),
-        json.dumps(scene.mesh_spec, sort_keys=True),
-        scene.size,
-        scene.camera,
-        scene.translate,
-        scene.rotate_deg,
-        scene.scale,
-        scene.background,
-    )
+    return (scene.shading, tuple(names), *geometry_key(scene))
 
 
 @jit

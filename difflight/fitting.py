@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import hashlib
 import time
 import warnings
 
@@ -38,7 +37,7 @@ from .capture import Capture
 from .errors import InputError, outside_stacklevel
 from .geometry_fit import fit_geometry, fitted_scene, moves_geometry
 from .parameters import BOUNDS, BY_NAME, check_fit_names, from_unconstrained, spread_start, to_unconstrained
-from .pipeline import Fixed, fixed_ahead, params_for, shade
+from .pipeline import Fixed, fixed_ahead, geometry_key, params_for, shade
 from .scene import Scene, ShadingConfig
 from .target import check_encoding, load_target, target_and_mask, target_to_device
 from .xla import ahead, jit
@@ -725,7 +724,7 @@ def fit(
     # one vmap; the solve is traced while the per-pixel geometry compiles, once per View
     groups: dict = {}
     for i, s in enumerate(scenes):
-        key = (s.shading, own_names[i], _geometry_key(s)) if several else i
+        key = (s.shading, own_names[i], geometry_key(s)) if several else i
         groups.setdefault(key, []).append(i)
     ahead_fixed = [fixed_ahead(scenes[idx[0]]) for idx in groups.values()]
     views = tuple(
@@ -788,24 +787,6 @@ def fit(
         saturated=sum(t.saturated for t in loaded),
         warnings=tuple(warns),
         views=view_results,
-    )
-
-
-def _geometry_key(scene: Scene):
-    """What a scene's per-pixel geometry and view depend on (its `difflight.pipeline.Fixed`):
-    the mesh's arrays, the pose, the camera, the size and the background."""
-    m = scene.mesh
-    digest = hashlib.sha1()
-    for a in (m.vertices, m.faces, m.normals):
-        digest.update(np.ascontiguousarray(a).tobytes())
-    return (
-        digest.hexdigest(),
-        scene.size,
-        scene.camera,
-        scene.translate,
-        scene.rotate_deg,
-        scene.scale,
-        scene.background,
     )
 
 

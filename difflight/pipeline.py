@@ -8,6 +8,7 @@ is one pure function, ``shade``, that ``jax.jit``, ``jax.grad`` and ``jax.vmap``
 
 from __future__ import annotations
 
+import hashlib
 import warnings
 from collections.abc import Callable
 from typing import NamedTuple
@@ -34,6 +35,25 @@ def params_of(scene: Scene) -> dict:
     ``light_position`` (3,) for a point light (world space).
     """
     return dict(scene.device["params"])  # transferred once per scene (`Scene.device`)
+
+
+def geometry_key(scene: Scene) -> tuple:
+    """What a scene's per-pixel geometry and view (its `Fixed`, less the interpolation) depend
+    on: the mesh's arrays, the pose, the camera, the size and the background. Scenes of equal
+    keys share one rasterization."""
+    m = scene.mesh
+    digest = hashlib.sha1()
+    for a in (m.vertices, m.faces, m.normals):
+        digest.update(np.ascontiguousarray(a).tobytes())
+    return (
+        digest.hexdigest(),
+        scene.size,
+        scene.camera,
+        scene.translate,
+        scene.rotate_deg,
+        scene.scale,
+        scene.background,
+    )
 
 
 def params_for(scene: Scene, names) -> dict:
