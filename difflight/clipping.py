@@ -115,7 +115,7 @@ def clip_triangles(tri_clip, mask):
     n = tri_clip.shape[0]
     poly = jnp.zeros((n, _NMAX, 4), tri_clip.dtype).at[:, :3].set(tri_clip)
     count = jnp.full((n,), 3, jnp.int32)
-    slots = jnp.arange(_NMAX)[None, :]
+    slots = jnp.arange(_NMAX, dtype=jnp.int32)[None, :]  # 32-bit under the rasterizer's enable_x64 too
     rows = jnp.arange(n)[:, None]
     stages = []
     for k, (axis, sign) in enumerate(PLANES):
@@ -165,10 +165,10 @@ def clip_triangles(tri_clip, mask):
 
 def no_clip(dtype):
     """`clip_triangles`' outputs for no triangle: an empty recipe and no fan positions."""
-    stages = (len(PLANES), 0, _NMAX)  # slot indices in the default integer type, as `clip_triangles` gives them
+    stages = (len(PLANES), 0, _NMAX)  # slot indices 32-bit, as `clip_triangles` gives them
     recipe = ClipRecipe(
-        jnp.zeros(stages, int),
-        jnp.zeros(stages, int),
+        jnp.zeros(stages, jnp.int32),
+        jnp.zeros(stages, jnp.int32),
         jnp.zeros(stages, dtype),
         jnp.zeros(stages, bool),
         jnp.zeros((0, FAN, 3), bool),

@@ -277,6 +277,7 @@ def test_second_fit_does_not_compile_again():
 FIRST_FIT = r"""
 import logging, sys
 import jax
+import numpy as np
 import difflight as dl
 from difflight import fitting
 jax.config.update("jax_log_compiles", True)
@@ -286,6 +287,9 @@ handler.emit = lambda record: lines.append(record.getMessage())
 for name in ("jax._src.interpreters.pxla", "jax._src.dispatch"):
     logging.getLogger(name).addHandler(handler)
     logging.getLogger(name).setLevel(logging.WARNING)
+first = dl.Scene(mesh=dl.builtin("sphere"), size=(40, 56), material=dl.Material(interp="gouraud"))  # no render yet
+fitting.fit(first, np.full((56, 40, 3), 90, np.uint8), fit=["color"])
+lines.append("Compiling --")
 scene = dl.Scene(mesh=dl.builtin("torus"), size=(64, 48))
 target = dl.to_unorm8(dl.render(scene.with_overrides(color=(0.3, 0.6, 0.4), shininess=45.0)))
 fitting.fit(scene, target, fit=["color", "shininess"])
@@ -298,7 +302,8 @@ for line in lines:
 def test_first_fit_compiles_each_program_once():
     """A process's first render and fit compile some programs ahead, on a worker thread, while
     they trace others (`xla.ahead`): each is compiled once, and the calls that follow find it,
-    none compiled again with the same shapes."""
+    none compiled again with the same shapes; a process's first fit, before any render,
+    compiles its per-pixel geometry and its solve once each, not again for other types."""
     r = subprocess.run(
         [sys.executable, "-c", FIRST_FIT],
         capture_output=True,
@@ -307,7 +312,10 @@ def test_first_fit_compiles_each_program_once():
         env={**os.environ, "JAX_PLATFORMS": "cpu"},
     )
     assert r.returncode == 0, r.stderr
-    compiled = r.stdout.splitlines()
+    first, then = r.stdout.split("Compiling --\n")
+    for name in ("_surface", "_solve"):  # by name: a compile for other types would show other lines
+        assert first.count(f"jit({name})") == 1, first
+    compiled = then.splitlines()
     names = {line.split("(")[1].split(")")[0] for line in compiled}
     # the programs compiled ahead, and those compiled as they are called
     stages = {"clip_codes", "prepare_corners", "setup_prims", "empty_buffer", "resolve_depth", "cover_bands"}
