@@ -1,35 +1,41 @@
-"""Fitting a whole dataset (``data_gen``'s layout) in batches, over the JAX devices present.
+"""Fitting a whole dataset (``data_gen``'s layout): one compiled solve per shape class, over the
+JAX devices present.
 
-Samples that share a mesh, size, camera, model, interpolation and light kind form a group: the
-group is rasterized once and all its targets are fitted by one compiled solve
-(`difflight.fitting.solve_batch` over the devices, one fit per device at a time: `_solve_rows`).
-Its device axis is sharded over the devices present (``jax.sharding``), so on a machine with
-several devices (or several CPU devices through
-``XLA_FLAGS=--xla_force_host_platform_device_count=N``) each device fits its share. On several
-hosts, call ``jax.distributed.initialize()`` first in each process; ``jax.devices()`` then
-lists every host's devices and the same code shards over all of them.
+Samples that share a mesh, size, camera, model, interpolation and light kind form a group, which
+is rasterized once. Each sample is then one solve of `difflight.fit`'s (`difflight.fitting._solve`),
+and samples whose problems have the same static fields and shapes (a *shape class*: the same
+model, interpolation, light kind, fitted names, image size and fragment count, whatever their
+light or camera) share one compiled solve. Each class's solve is traced here and compiled on
+`difflight.xla.ahead`'s worker while the next is traced.
+
+The samples are dealt to the devices present in turn (sample k to device k mod n), each device
+solving its share one after another while the others do theirs: on a machine with several
+devices (or several CPU devices through ``XLA_FLAGS=--xla_force_host_platform_device_count=N``)
+each class compiles once per device. On several hosts, run one ``fit-dataset`` per host on its
+share of the samples; there is no job scheduler of difflight's own.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jax.sharding import SingleDeviceSharding
 
 from .errors import InputError
-from .fitting import Problem, solve_batch, solver_of
+from .fitting import Problem, _solve, solver_of
 from .image import read_png
-from .parameters import DEFAULT_FIT, check_fit_names, to_unconstrained, with_defaults
-from .pipeline import fixed_of, geometry_key, params_for
+from .parameters import DEFAULT_FIT, check_fit_names, with_defaults
+from .pipeline import fixed_ahead, geometry_key, params_for
 from .scene import load_scene
 from .target import target_and_mask
-from .xla import jit
+from .xla import ahead
 
 
 def _load_manifest(root: str) -> dict:
@@ -51,37 +57,17 @@ def _group_key(scene, names):
     return (scene.shading, tuple(names), *geometry_key(scene))
 
 
-@jit
-def _solve_rows(problem: Problem, u0):
-    """`solve_batch` on each row of (rows, devices, ...) arrays in turn (the one view's ``base``,
-    ``target``, ``mask`` and ``u0``), so that each device solves one fit at a time: given
-    several, LAPACK's batched QR (jaxlib 0.10.2, in each Levenberg-Marquardt step) splits them into
-    tasks for XLA's CPU thread pool and waits for them on a thread of that pool; with every device
-    waiting so, no thread is left to run the tasks."""
-
-    (view,) = problem.views
-
-    def row(r):
-        base, target, mask, u = r
-        return solve_batch(
-            dataclasses.replace(problem, views=(dataclasses.replace(view, base=base, target=target, mask=mask),)), u
-        )
-
-    return jax.lax.map(row, (view.base, view.target, view.mask, u0))
+def _shapes(tree, device):
+    """``tree``'s arrays as ``jax.ShapeDtypeStruct`` s (on ``device`` where given), for `ahead`."""
+    sharding = None if device is None else SingleDeviceSharding(device)
+    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), jnp.result_type(x), sharding=sharding), tree)
 
 
-def _stack(items: list, shard: NamedSharding):
-    """The samples ``items`` (pytrees of one shape) as (rows, devices, ...) arrays on ``shard``:
-    sample k in row k // devices, column k % devices; the last sample fills the last row."""
-    d = shard.mesh.size
-    rows = -(-len(items) // d)
-    idx = [min(k, len(items) - 1) for k in range(rows * d)]
-    return jax.tree_util.tree_map(
-        lambda *xs: jax.device_put(
-            np.stack([np.asarray(xs[i]) for i in idx]).reshape(rows, d, *np.shape(xs[0])), shard
-        ),
-        *items,
-    )
+def _class_key(args, device) -> tuple:
+    """What a compiled solve is specific to: the static fields of its arguments and the shapes and
+    types of their arrays (a sample's shape class), and its device."""
+    leaves, tree = jax.tree.flatten(args)
+    return (tree, tuple((np.shape(x), jnp.result_type(x)) for x in leaves), device)
 
 
 def fit_dataset(
@@ -100,63 +86,65 @@ def fit_dataset(
     parameters to fit (default: the model's material parameters, `DEFAULT_FIT`). solver: a
     solver name or an optimistix instance, as `difflight.fit` takes; max_steps, rtol, atol: its
     step limit and tolerances. target: which image of each sample to fit (``target_gl``, the
-    driver's, or ``target_difflight``). devices: the JAX devices to shard the fits over (default:
-    all). Each sample starts from the lecture's defaults for what is fitted; the rest (light,
-    geometry) is the sample's own. Per sample: id, model, interp, params, true, loss, steps,
-    success.
+    driver's, or ``target_difflight``). devices: the JAX devices to deal the fits to (default:
+    this process's, ``jax.local_devices()``). Each sample starts from the lecture's defaults for
+    what is fitted; the rest (light, geometry) is the sample's own. Per sample: id, model,
+    interp, light, params, true, loss, steps, success.
     """
     t0 = time.perf_counter()
     doc = _load_manifest(root)
-    devices = list(devices if devices is not None else jax.devices())
+    devices = list(devices if devices is not None else jax.local_devices())
+    # one device, the default: arrays left uncommitted, as `difflight.fit` leaves them
+    placed = devices if len(devices) > 1 or devices[0] != jax.devices()[0] else [None]
     chosen = solver_of(solver, rtol, atol)  # a bad solver is refused before any work
     groups: dict = {}
     for entry in doc["samples"]:
         true = load_scene(os.path.join(root, entry["scene"]))
-        names = check_fit_names(true, fit or DEFAULT_FIT[true.material.model])
-        groups.setdefault(_group_key(true, names), []).append((entry, true, names))
-    mesh = Mesh(np.array(devices), ("batch",))
-    shard = NamedSharding(mesh, PartitionSpec(None, "batch"))  # (rows, devices, ...): one column a device
-    out = []
+        names = tuple(check_fit_names(true, fit or DEFAULT_FIT[true.material.model]))
+        start = with_defaults(true, names)  # the fitted ones at the lecture's
+        groups.setdefault(_group_key(start, names), []).append((entry, start, names))
+    # each group rasterized (its per-pixel geometry compiling meanwhile), each sample's problem
+    # made against its shapes and dealt to a device
+    jobs, classes = [], {}
     for members in groups.values():
-        entries, trues, names = [m[0] for m in members], [m[1] for m in members], members[0][2]
-        starts = [with_defaults(t, names) for t in trues]  # the fitted ones at the lecture's
-        first = starts[0]
-        fixed = fixed_of(first)
-        cfg = first.shading
-        bases, tgts, masks, u0s = [], [], [], []
-        for e, s in zip(entries, starts):
-            tf, m = target_and_mask(s, read_png(os.path.join(root, e[target])), None)
-            base = params_for(s, names)
-            bases.append(base)
-            tgts.append(tf)
-            masks.append(m.astype(np.float32))
-            u0s.append({n: to_unconstrained(n, base[n]) for n in names})
-        base, tgt, mask = (_stack(x, shard) for x in (bases, tgts, masks))
-        problem = Problem.single(cfg, names, chosen, max_steps, fixed, base, tgt, mask)
-        natural, result, steps, rss = _solve_rows(problem, _stack(u0s, shard))
-        ok = result == optx.RESULTS.successful
-        if jax.process_count() > 1:  # several hosts: gather every host's shards (untested here: one host)
-            from jax.experimental import multihost_utils
-
-            natural, steps, rss, ok = multihost_utils.process_allgather((natural, steps, rss, ok), tiled=True)
-        natural, steps, rss, ok = jax.tree_util.tree_map(
-            lambda x: np.asarray(x).reshape(-1, *np.shape(x)[2:]), jax.device_get((natural, steps, rss, ok))
+        info, fixed = fixed_ahead(members[0][1])
+        fixed = functools.cache(fixed)
+        for entry, start, names in members:
+            tf, m = target_and_mask(start, read_png(os.path.join(root, entry[target])), None)
+            base = params_for(start, names)
+            problem = Problem.single(start.shading, names, chosen, max_steps, info, base, tf, m.astype(np.float32))
+            init = {"shared": {n: np.asarray(base[n], np.float32) for n in names}, "own": ({},)}
+            device = placed[len(jobs) % len(placed)]
+            key = _class_key((problem, init), device)
+            classes.setdefault(key, []).append(len(jobs))
+            jobs.append((entry, start, fixed, problem, init, device, key, float(m.sum())))
+    # each class's solve traced here and compiled on the worker while the next is traced
+    compiled = {}
+    for key, idx in classes.items():
+        problem, init, device = jobs[idx[0]][3:6]
+        compiled[key] = ahead(_solve, *_shapes((problem, init), device))[1]
+    pending = []
+    for _, _, fixed, problem, init, device, key, _ in jobs:
+        (view,) = problem.views
+        problem = dataclasses.replace(problem, views=(dataclasses.replace(view, fixed=fixed()),))
+        solve = compiled[key].result()
+        natural, _, ok, steps, rss, *_ = solve(*jax.device_put((problem, init), device))  # queued: devices at once
+        pending.append((natural["shared"], ok, steps, rss))
+    out = []
+    for (entry, start, *_, pixels), (natural, ok, steps, rss) in zip(jobs, jax.device_get(pending)):
+        out.append(
+            {
+                "id": entry["id"],
+                "model": start.shading.model,
+                "interp": start.shading.interp,
+                "light": start.shading.light,
+                "params": {n: np.asarray(v).tolist() for n, v in natural.items()},
+                "true": {n: entry["params"].get(n) for n in natural},
+                "loss": float(rss) / (pixels * 3),
+                "steps": int(steps),
+                "success": bool(ok),
+            }
         )
-        for k, e in enumerate(entries):
-            nobs = float(masks[k].sum()) * 3
-            out.append(
-                {
-                    "id": e["id"],
-                    "model": cfg.model,
-                    "interp": cfg.interp,
-                    "light": cfg.light,
-                    "params": {nm: np.asarray(natural[nm][k]).tolist() for nm in names},
-                    "true": {nm: e["params"].get(nm) for nm in names},
-                    "loss": float(rss[k]) / nobs,
-                    "steps": int(steps[k]),
-                    "success": bool(ok[k]),
-                }
-            )
     out.sort(key=lambda x: x["id"])
     return {
         "samples": out,

@@ -172,7 +172,6 @@ class Problem(eqx.Module):
     share; own: per view, those it has its own value of (all checked,
     `difflight.parameters.check_fit_names`). solver: a `Solver` (`solver_of`). max_steps: the
     solver's step limit. loss: one of `LOSSES`; loss_scale: its scale c (float32, colour units).
-    For `solve_batch`, the one view's base, target and mask carry a leading batch axis.
 
     The unknowns (natural or unconstrained) are ``{"shared": {name: value}, "own": ({name:
     value}, ...)}``, one dict of ``own`` per view.
@@ -359,25 +358,6 @@ def _solve(problem: Problem, init):
     first fit (the one ``difflight fit`` makes) more compile time than they add run time."""
     natural, result, steps, (rss, rss_views, jacs, images) = _solve_one(problem, _unconstrained(problem, init))
     return natural, result, result == optx.RESULTS.successful, steps, rss, rss_views, jacs, images
-
-
-@jit
-def solve_batch(problem: Problem, u0):
-    """`_solve_one` of a one-view ``problem`` vmapped over a batch: the view's ``base``,
-    ``target`` and ``mask`` and the unconstrained initial values ``u0`` (a dict over
-    ``problem.shared``, `difflight.parameters.to_unconstrained`) each carry a leading batch
-    axis; the geometry (the view's ``fixed``) is shared. Returns the fitted natural values,
-    optimistix's results, the steps and each fit's sum of squares of its residuals, each with
-    the batch axis. Sharded inputs give a sharded (data-parallel) solve. Not ``quick``: a
-    dataset's solve runs longer than it compiles, and the newer loop emitters run it faster."""
-    (view,) = problem.views
-
-    def one(base, target, mask, u0):
-        p = dataclasses.replace(problem, views=(dataclasses.replace(view, base=base, target=target, mask=mask),))
-        natural, result, steps, (rss, _, _, _) = _solve_one(p, {"shared": u0, "own": ({},)})
-        return natural["shared"], result, steps, rss
-
-    return jax.vmap(one)(view.base, view.target, view.mask, u0)
 
 
 # a direction (of the tangent space, the columns scaled to unit length) along which J^T J's
@@ -834,7 +814,6 @@ __all__ = [
     "check_loss",
     "fit",
     "robust",
-    "solve_batch",
     "solver_of",
     "target_and_mask",
     "target_to_device",

@@ -89,10 +89,12 @@ def ahead(fun, *args, **kw):
     ``jax.ShapeDtypeStruct``) here, and compile it on a worker thread: XLA's compile releases the
     GIL, so the caller goes on meanwhile (tracing the next stage of a process's first fit).
 
-    Returns the output's shapes and types, and a future that is done once the program is in
-    JAX's caches: then ``fun(*args, **kw)`` with arrays of those shapes compiles nothing. Wait for
-    it before that call, which would otherwise compile the program a second time. One worker:
-    the programs compile one after another, in the order given.
+    Returns the output's shapes and types, and a future of the compiled program (a
+    ``jax.stages.Compiled``, to call with arrays of exactly those shapes, types and
+    placements). Once it is done, the program is in JAX's caches too: ``fun(*args, **kw)`` with
+    such arrays compiles nothing (wait for it before that call, which would otherwise compile
+    the program a second time). One worker: the programs compile one after another, in the
+    order given.
     """
     traced = fun.trace(*args, **kw)
     lowered = traced.lower()

@@ -1,4 +1,4 @@
-"""fit-dataset: batched fits over a data_gen dataset, the same on one device and on two."""
+"""fit-dataset: the fits of a data_gen dataset, the same on one device and on two."""
 
 import json
 import os
@@ -15,8 +15,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory, gl):
-    """24 samples: groups of up to 3, so two devices get two fits of a group each (the case that
-    hung: `difflight.dataset._solve_rows`), and groups of one."""
+    """24 samples: groups of up to 3, so that two devices share a group's fits and each compiles
+    its solve, and groups of one."""
     d = tmp_path_factory.mktemp("ds") / "ds"
     r = subprocess.run(
         [
