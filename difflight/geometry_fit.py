@@ -204,7 +204,7 @@ def exact_residuals(problem: GeometryProblem, scene: Scene, rotation0, natural: 
     ):
         return None
     fitted = fitted_scene(scene, _reported(scene, rotation0, natural))
-    rgb = render_unorm8(fitted).astype(np.float32) / 255.0
+    rgb = render_unorm8(fitted, any_pose=True).astype(np.float32) / 255.0  # one program for every step's pose
     counted = float(problem.weights[1]) > 0
     alpha = coverage(fitted).astype(np.float32) if counted else np.zeros(rgb.shape[:2], np.float32)
     return np.asarray(_exact_residuals(problem, jnp.asarray(rgb), jnp.asarray(alpha)), np.float64)

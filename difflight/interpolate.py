@@ -115,9 +115,13 @@ def _visible(prim, mask, n: int):
     return jnp.zeros(n, bool).at[jnp.where(mask, prim, n).reshape(-1)].set(True, mode="drop")
 
 
-def fragment_list(frags: Fragments, faces: np.ndarray, nverts: int | None = None) -> FragmentList:
+def fragment_list(
+    frags: Fragments, faces: np.ndarray, nverts: int | None = None, any_pose: bool = False
+) -> FragmentList:
     """The `FragmentList` of rasterized fragments of the triangles ``faces`` (T, 3) of a mesh
-    of ``nverts`` vertices (default: as many as ``faces`` uses)."""
+    of ``nverts`` vertices (default: as many as ``faces`` uses). any_pose: its lists padded to
+    what any pose could fill (every pixel, primitive and vertex), not to what this one does, so
+    that every pose of a mesh at a size shades with one compiled program."""
     faces = np.asarray(faces)
     seen = _visible(frags.prim, frags.mask, frags.prims.valid.shape[0])  # dispatched first
     mask = np.asarray(frags.mask).reshape(-1)
@@ -129,6 +133,8 @@ def fragment_list(frags: Fragments, faces: np.ndarray, nverts: int | None = None
         nverts = int(faces.max()) + 1 if faces.size else 1
     verts, vrank = _mark(nverts, np.take(faces, tris, axis=0).reshape(-1))
     n, q, m = len(pix), len(vis), len(verts)
+    if any_pose:
+        n, q, m = mask.size, max(q, int(frags.prims.valid.shape[0])), max(m, nverts)
     out = FragmentList(
         np.full(shape_count(n, 64), mask.size, np.int32),
         np.zeros(shape_count(q, 16), np.int32),
@@ -136,7 +142,7 @@ def fragment_list(frags: Fragments, faces: np.ndarray, nverts: int | None = None
         np.zeros(shape_count(m, 16), np.int32),
         vrank,
     )
-    out.pix[:n], out.vis[:q], out.verts[:m] = pix, vis, verts
+    out.pix[: len(pix)], out.vis[: len(vis)], out.verts[: len(verts)] = pix, vis, verts
     return out
 
 

@@ -90,11 +90,14 @@ def _surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, fl
     return interp_mod.surface(interp, vertices, normals, face_normals, faces, mv, nmat, frags, fl)
 
 
-def _surface_inputs(scene: Scene, frags: fragments.Fragments | None, once: bool = False) -> tuple:
+def _surface_inputs(
+    scene: Scene, frags: fragments.Fragments | None, once: bool = False, any_pose: bool = False
+) -> tuple:
     """Rasterize (unless ``frags`` is given; ``once``: see `raster.rasterize`) and list the
-    fragments: `interpolate.surface`'s arguments after ``interp``."""
+    fragments (``any_pose``: see `interpolate.fragment_list`): `interpolate.surface`'s arguments
+    after ``interp``."""
     frags = rasterize_scene(scene, once=once) if frags is None else frags
-    fl = interp_mod.fragment_list(frags, scene.mesh.faces, len(scene.mesh.vertices))
+    fl = interp_mod.fragment_list(frags, scene.mesh.faces, len(scene.mesh.vertices), any_pose)
     if fl.pix[0] == scene.width * scene.height:
         warnings.warn(
             f"{scene.source}: nothing visible: the mesh covers no pixel "
@@ -218,17 +221,20 @@ def _render_unorm8(
     return finish_unorm8(_fragment_colors(config, fixed, params), *_layout(fixed))
 
 
-def render_unorm8(scene: Scene) -> np.ndarray:
+def render_unorm8(scene: Scene, *, any_pose: bool = False) -> np.ndarray:
     """Render the `Scene` ``scene`` to the 8-bit framebuffer GL would read back: (H, W, 3) uint8,
     top row first.
 
     The same bytes as ``to_unorm8(render(scene))``. After rasterization, the per-pixel geometry,
     the shading and the quantization are one compiled call (nothing is kept for another set of
-    parameters, as `renderer` keeps it), with a quarter of the read-back.
+    parameters, as `renderer` keeps it), with a quarter of the read-back. any_pose: that call
+    compiled once for every pose of the mesh at this size (its fragment lists padded to what any
+    pose could fill: more work, the same bytes), as a fit that moves geometry renders.
     """
     d = scene.device
+    inputs = _surface_inputs(scene, None, any_pose=any_pose)
     return np.array(
-        _render_unorm8(scene.shading, *_surface_inputs(scene, None), d["view"], d["background"], params_of(scene))
+        _render_unorm8(scene.shading, *inputs, d["view"], d["background"], params_of(scene))
     )  # writable, as numpy callers expect
 
 

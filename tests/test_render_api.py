@@ -71,6 +71,17 @@ def test_render_unorm8_is_the_bytes_of_render(model, interp, light):
     got = dl.render_unorm8(s)
     assert got.dtype == np.uint8 and got.shape == (H, W, 3) and got.flags.writeable
     np.testing.assert_array_equal(got, dl.to_unorm8(dl.render(s)))
+    # padded for any pose (a geometry fit's renders): the same bytes, and one program for two poses
+    np.testing.assert_array_equal(dl.render_unorm8(s, any_pose=True), got)
+    turned = dataclasses.replace(s, rotate_deg=(35.0, -50.0, 10.0), translate=(0.3, 0.1, 0.0), scale=0.45)
+    dl.coverage(turned)  # its rasterization's programs compiled first: those may depend on the pose
+    events = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda name, *a, **k: events.append(name) if name == "/jax/core/compile/backend_compile_duration" else None
+    )
+    padded = dl.render_unorm8(turned, any_pose=True)
+    assert not events, f"{len(events)} compilations for another pose"
+    np.testing.assert_array_equal(padded, dl.render_unorm8(turned))
 
 
 def test_render_clamps_to_unit_range():
