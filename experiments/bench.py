@@ -176,10 +176,10 @@ def bench_grad(rows, repeat: int):
         print(_fmt_row(rows[-1]), flush=True)
 
 
-def fit_once(size: int) -> dict:
-    """A fit of colour and shininess at ``size``: the first (cold: everything it needs is compiled
-    then) and the median of three more (warm)."""
-    scene = scene_of(mesh_of("torus", 10_000), size)
+def fit_once(size: int, interp: str = "phong") -> dict:
+    """A fit of colour and shininess at ``size`` under ``interp``: the first (cold: everything it
+    needs is compiled then) and the median of three more (warm)."""
+    scene = scene_of(mesh_of("torus", 10_000), size).with_overrides(interp=interp)
     true = scene.with_overrides(color=(0.3, 0.6, 0.4), shininess=45.0)
     target = reference.render_rgba(true)
     run = lambda: fit_mod.fit(scene, target, fit=["color", "shininess"])  # noqa: E731
@@ -202,10 +202,10 @@ def bench_fit(rows, repeat: int):
     renders above have compiled the rasterization of these very shapes already. Each row carries
     ``gl_anchor_ms`` (`anchor_ms`), timed just before its fit."""
     env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
-    for size in (128, 256):
+    for size, interp in ((128, "phong"), (256, "phong"), (128, "gouraud")):
         anchor = anchor_ms(repeat)
         out = subprocess.run(
-            [sys.executable, "-m", "experiments.bench", "--fit-once", str(size)],
+            [sys.executable, "-m", "experiments.bench", "--fit-once", str(size), "--fit-interp", interp],
             env=env,
             cwd=ROOT,
             capture_output=True,
@@ -215,7 +215,7 @@ def bench_fit(rows, repeat: int):
         ).stdout
         rows.append(
             {
-                "bench": "fit color+shininess (LM)",
+                "bench": "fit color+shininess (LM)" + ("" if interp == "phong" else f", {interp}"),
                 "size": f"{size}x{size}",
                 "triangles": 10_000,
                 **json.loads(out.strip().splitlines()[-1]),
@@ -284,9 +284,10 @@ def main(argv=None) -> int:
     ap.add_argument("--json", help="also write the rows as JSON here")
     ap.add_argument("--repeat", type=int, default=15, help="rounds per row at least (cheap rows get more: ROW_SECONDS)")
     ap.add_argument("--fit-once", type=int, metavar="SIZE", help=argparse.SUPPRESS)  # bench_fit's new process
+    ap.add_argument("--fit-interp", default="phong", help=argparse.SUPPRESS)  # and its interpolation
     args = ap.parse_args(argv)
     if args.fit_once:
-        print(json.dumps(fit_once(args.fit_once)))
+        print(json.dumps(fit_once(args.fit_once, args.fit_interp)))
         return 0
     print(f"# difflight benchmarks, {time.strftime('%Y-%m-%d')}, {machine()}", flush=True)
     rows: list = []
