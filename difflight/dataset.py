@@ -22,6 +22,8 @@ import functools
 import json
 import os
 import time
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -68,6 +70,21 @@ def _class_key(args, device) -> tuple:
     types of their arrays (a sample's shape class), and its device."""
     leaves, tree = jax.tree.flatten(args)
     return (tree, tuple((np.shape(x), jnp.result_type(x)) for x in leaves), device)
+
+
+class _Job(NamedTuple):
+    """One sample's fit: its manifest entry and start scene, its group's `Fixed` (made on first
+    call), its problem (traced against the `Fixed`'s shapes) and initial values, its device, its
+    shape class and its number of fitted pixels."""
+
+    entry: dict
+    start: object
+    fixed: Callable
+    problem: Problem
+    init: dict
+    device: object
+    key: tuple
+    pixels: float
 
 
 def fit_dataset(
@@ -117,30 +134,30 @@ def fit_dataset(
             device = placed[len(jobs) % len(placed)]
             key = _class_key((problem, init), device)
             classes.setdefault(key, []).append(len(jobs))
-            jobs.append((entry, start, fixed, problem, init, device, key, float(m.sum())))
+            jobs.append(_Job(entry, start, fixed, problem, init, device, key, float(m.sum())))
     # each class's solve traced here and compiled on the worker while the next is traced
     compiled = {}
     for key, idx in classes.items():
-        problem, init, device = jobs[idx[0]][3:6]
-        compiled[key] = ahead(_solve, *_shapes((problem, init), device))[1]
+        job = jobs[idx[0]]
+        compiled[key] = ahead(_solve, *_shapes((job.problem, job.init), job.device))[1]
     pending = []
-    for _, _, fixed, problem, init, device, key, _ in jobs:
-        (view,) = problem.views
-        problem = dataclasses.replace(problem, views=(dataclasses.replace(view, fixed=fixed()),))
-        solve = compiled[key].result()
-        natural, _, ok, steps, rss, *_ = solve(*jax.device_put((problem, init), device))  # queued: devices at once
+    for job in jobs:
+        (view,) = job.problem.views
+        problem = dataclasses.replace(job.problem, views=(dataclasses.replace(view, fixed=job.fixed()),))
+        solve = compiled[job.key].result()
+        natural, _, ok, steps, rss, *_ = solve(*jax.device_put((problem, job.init), job.device))  # devices at once
         pending.append((natural["shared"], ok, steps, rss))
     out = []
-    for (entry, start, *_, pixels), (natural, ok, steps, rss) in zip(jobs, jax.device_get(pending)):
+    for job, (natural, ok, steps, rss) in zip(jobs, jax.device_get(pending)):
         out.append(
             {
-                "id": entry["id"],
-                "model": start.shading.model,
-                "interp": start.shading.interp,
-                "light": start.shading.light,
+                "id": job.entry["id"],
+                "model": job.start.shading.model,
+                "interp": job.start.shading.interp,
+                "light": job.start.shading.light,
                 "params": {n: np.asarray(v).tolist() for n, v in natural.items()},
-                "true": {n: entry["params"].get(n) for n in natural},
-                "loss": float(rss) / (pixels * 3),
+                "true": {n: job.entry["params"].get(n) for n in natural},
+                "loss": float(rss) / (job.pixels * 3),
                 "steps": int(steps),
                 "success": bool(ok),
             }
