@@ -30,9 +30,12 @@ CACHE_PRUNE_EVERY_S = 24 * 3600
 
 def _setup_jax() -> None:
     """Keep JAX's persistent compilation cache so a second run of the same shapes starts fast,
-    within `CACHE_MAX_BYTES` (`_prune_cache`)."""
+    within `CACHE_MAX_BYTES` (`_prune_cache`); a cache the process has configured already (a
+    program calling `main`, the test suite's) is left as it is."""
     import jax
 
+    if jax.config.jax_compilation_cache_dir:
+        return
     try:
         os.makedirs(CACHE_DIR, exist_ok=True)
         _prune_cache(CACHE_DIR, CACHE_MAX_BYTES)

@@ -139,23 +139,19 @@ def test_solvers_all_run_and_lm_dogleg_recover(gl):
     assert all(v < init.loss * 1.0001 + 1e-3 for v in losses.values()), losses
 
 
-def test_fit_takes_a_configured_optimistix_solver():
+def test_fit_takes_a_configured_optimistix_solver(compiles):
     """An optimistix instance, least squares or minimiser, brings its own tolerances: the fit is
     the named solver's with the same ones, value for value; a new, equal instance finds the
     solve already compiled."""
-    events = []
-    jax.monitoring.register_event_duration_secs_listener(
-        lambda name, *a, **k: events.append(name) if name == "/jax/core/compile/backend_compile_duration" else None
-    )
     scene = small_scene("phong", "phong", size=(32, 32))
     true = scene.with_overrides(shininess=40.0, color=(0.3, 0.5, 0.6))
     target = dl.to_unorm8(dl.render(true))
     for name, make in (("lm", optx.LevenbergMarquardt), ("bfgs", optx.BFGS)):
         named = F.fit(scene, target, fit=["color", "shininess"], solver=name, rtol=1e-5, atol=1e-7, max_steps=64)
         given = F.fit(scene, target, fit=["color", "shininess"], solver=make(rtol=1e-5, atol=1e-7), max_steps=64)
-        n = len(events)
+        n = compiles["n"]
         again = F.fit(scene, target, fit=["color", "shininess"], solver=make(rtol=1e-5, atol=1e-7), max_steps=64)
-        assert len(events) == n, f"{name}: {len(events) - n} new compilations for an equal solver"
+        assert compiles["n"] == n, f"{name}: {compiles['n'] - n} new compilations for an equal solver"
         for res in (given, again):
             assert res.steps == named.steps and res.success == named.success
             for k in named.params:
@@ -260,18 +256,14 @@ def test_result_describes_the_returned_parameters(solver, names):
             np.testing.assert_allclose(res.stderr[n], e, rtol=1e-3, err_msg=f"{solver} {n} after {steps} steps")
 
 
-def test_second_fit_does_not_compile_again():
-    events = []
-    jax.monitoring.register_event_duration_secs_listener(
-        lambda name, *a, **k: events.append(name) if name == "/jax/core/compile/backend_compile_duration" else None
-    )
+def test_second_fit_does_not_compile_again(compiles):
     scene = small_scene("phong", "phong", size=(32, 32))
     target = dl.to_unorm8(dl.render(scene.with_overrides(shininess=40.0)))
     F.fit(scene, target, fit=["shininess"])
-    n = len(events)
+    n = compiles["n"]
     assert n > 0
     F.fit(scene.with_overrides(color=(0.5, 0.5, 0.5)), target, fit=["shininess"])
-    assert len(events) == n, f"{len(events) - n} new compilations"
+    assert compiles["n"] == n, f"{compiles['n'] - n} new compilations"
 
 
 FIRST_FIT = r"""

@@ -295,14 +295,11 @@ def test_fitted_image_is_the_gl_exact_render_of_the_fitted_scene(teapot_fit, gl)
     np.testing.assert_array_equal(dl.to_unorm8(res.image), gl.render(res.scene))
 
 
-def test_second_pose_fit_compiles_nothing(teapot_fit):
+def test_second_pose_fit_compiles_nothing(teapot_fit, compiles):
     truth, target, _, _ = teapot_fit
-    events = []
-    jax.monitoring.register_event_duration_secs_listener(
-        lambda name, *a, **k: events.append(name) if name == "/jax/core/compile/backend_compile_duration" else None
-    )
+    n = compiles["n"]
     dl.fit(_offset_scene(truth, 10.0, 0.02, seed=3), target, fit=["translate", "rotate"])
-    assert events == [], f"{len(events)} compilations in a second fit of the same shapes"
+    assert compiles["n"] == n, f"{compiles['n'] - n} compilations in a second fit of the same shapes"
 
 
 def test_pose_from_a_silhouette_alone():

@@ -2,7 +2,6 @@
 
 import csv
 
-import jax
 import numpy as np
 import pytest
 
@@ -85,20 +84,16 @@ def test_pair_heat_map_and_one_colour_channel(setup):
     assert abs(np.linspace(0, 1, 21)[np.argmin(loss_g)] - 0.6) <= 0.05
 
 
-def test_second_landscape_of_the_same_shapes_does_not_compile_again(setup):
+def test_second_landscape_of_the_same_shapes_does_not_compile_again(setup, compiles):
     scene, true, d = setup
-    events = []
-    jax.monitoring.register_event_duration_secs_listener(
-        lambda name, *a, **k: events.append(name) if name == "/jax/core/compile/backend_compile_duration" else None
-    )
     target = dl.read_png(d / "t.png")
     first, _ = ls.landscape(scene, target, ["shininess"], np.geomspace(1, 200, 24))
-    n = len(events)
+    n = compiles["n"]
     assert n > 0
     other, _ = ls.landscape(
         scene.with_overrides(color=true.material.color), target, ["shininess"], np.geomspace(2, 100, 24)
     )
-    assert len(events) == n, f"{len(events) - n} new compilations"
+    assert compiles["n"] == n, f"{compiles['n'] - n} new compilations"
     assert not np.array_equal(first, other)
 
 

@@ -66,7 +66,7 @@ def test_render_shape_dtype_range(size):
         ("minnaert", "phong", "point"),
     ],
 )
-def test_render_unorm8_is_the_bytes_of_render(model, interp, light):
+def test_render_unorm8_is_the_bytes_of_render(model, interp, light, compiles):
     s = scene_for(model, interp, light)
     got = dl.render_unorm8(s)
     assert got.dtype == np.uint8 and got.shape == (H, W, 3) and got.flags.writeable
@@ -75,12 +75,9 @@ def test_render_unorm8_is_the_bytes_of_render(model, interp, light):
     np.testing.assert_array_equal(dl.render_unorm8(s, any_pose=True), got)
     turned = dataclasses.replace(s, rotate_deg=(35.0, -50.0, 10.0), translate=(0.3, 0.1, 0.0), scale=0.45)
     dl.coverage(turned)  # its rasterization's programs compiled first: those may depend on the pose
-    events = []
-    jax.monitoring.register_event_duration_secs_listener(
-        lambda name, *a, **k: events.append(name) if name == "/jax/core/compile/backend_compile_duration" else None
-    )
+    n = compiles["n"]
     padded = dl.render_unorm8(turned, any_pose=True)
-    assert not events, f"{len(events)} compilations for another pose"
+    assert compiles["n"] == n, f"{compiles['n'] - n} compilations for another pose"
     np.testing.assert_array_equal(padded, dl.render_unorm8(turned))
 
 
@@ -257,28 +254,29 @@ def test_unknown_key_raises_input_error(scene, bad):
 
 # --- compiled once per shape --------------------------------------------------------------------
 
-COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
 
-
-@pytest.fixture
-def compiles():
-    counter = {"n": 0}
-
-    def listener(event, duration, **kwargs):
-        if event == COMPILE_EVENT:
-            counter["n"] += 1
-
-    jax.monitoring.register_event_duration_secs_listener(listener)
-    try:
-        yield counter
-    finally:
-        jax.monitoring.unregister_event_duration_listener(listener)
-
-
-def test_compile_counter_sees_compiles(compiles):
+def test_compile_counter_sees_compiles_and_cache_loads(compiles):
+    """The `compiles` counter (conftest) sees a fresh compile, and a program loaded from the run's
+    persistent compilation cache once the in-memory one is dropped: the tests that count
+    compiles cannot pass vacuously, whichever module compiled a program first."""
+    f = jax.jit(lambda x: jnp.sin(x) * 3.0 + 1.0)
+    x = np.arange(7, dtype=np.float32)
+    hits = []
+    hit = lambda event, **kw: hits.append(event) if event == "/jax/compilation_cache/cache_hits" else None  # noqa: E731
+    jax.monitoring.register_event_listener(hit)
     before = compiles["n"]
-    jax.jit(lambda x: x * 3.0 + 1.0)(np.arange(7, dtype=np.float32)).block_until_ready()
-    assert compiles["n"] > before, f"no {COMPILE_EVENT} event seen for a fresh jit"
+    threshold = jax.config.jax_persistent_cache_min_compile_time_secs
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)  # this tiny program is kept too
+    try:
+        f(x).block_until_ready()
+        assert compiles["n"] == before + 1, "no compile event seen for a fresh jit"
+        jax.clear_caches()
+        f(x).block_until_ready()
+        assert len(hits) == 1, "the run's persistent compilation cache (conftest) is not in use"
+        assert compiles["n"] == before + 2, "a program loaded from the persistent cache was not counted once"
+    finally:
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", threshold)
+        jax.monitoring.unregister_event_listener(hit)
 
 
 def test_render_compiled_once_per_shape(compiles):
