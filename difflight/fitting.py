@@ -280,18 +280,16 @@ def _residual_fn(problem: Problem):
         (u,), (du,) = primals, tangents
         theta, dtheta = jax.jvp(natural, (u,), (du,))
         r, aux = summary(theta)
-        # products and sums, not a matrix product: its transpose (for optimistix's gradient) would
-        # be a matrix product along the residuals, which XLA's CPU backend computes slowly
         per = _per_view(problem, dtheta)
         drs = []
         for view, jac in zip(problem.views, aux[2]):
             if len(view.members) == 1:
                 d = per[view.members[0]]
-                drs.append(sum(jnp.sum(jac[n] * d[n].reshape(1, -1), axis=1) for n in view.names))
+                drs.append(sum(jac[n] @ d[n].reshape(-1) for n in view.names))
             else:
                 d = _stacked([per[i] for i in view.members])
                 k = len(view.members)
-                drs.append(sum(jnp.sum(jac[n] * d[n].reshape(k, 1, -1), axis=2) for n in view.names).reshape(-1))
+                drs.append(sum(jnp.einsum("kip,kp->ki", jac[n], d[n].reshape(k, -1)) for n in view.names).reshape(-1))
         dr = jnp.concatenate(drs) if len(drs) > 1 else drs[0]
         return (r, aux), (dr, jax.tree.map(jnp.zeros_like, aux))
 

@@ -256,6 +256,49 @@ def test_result_describes_the_returned_parameters(solver, names):
             np.testing.assert_allclose(res.stderr[n], e, rtol=1e-3, err_msg=f"{solver} {n} after {steps} steps")
 
 
+@pytest.mark.parametrize(
+    "mesh, size, names",
+    [("teapot", (64, 64), ["color", "shininess"]), ("torus", (48, 40), ["color", "shininess", "light_direction"])],
+)
+def test_the_solve_linearizes_to_the_jacobian_of_the_residuals(monkeypatch, mesh, size, names):
+    """The residuals optimistix solves carry their Jacobian as a custom JVP: materialized as its
+    solver does (lineax, from the linearization), it is forward mode's Jacobian of the plain
+    residuals, column for column. (A product-and-sum form of the JVP gave repeated columns here.)"""
+    import lineax as lx
+
+    seen = {}
+    solve = F._solve
+
+    def spy(*args):
+        seen["args"] = args
+        return solve(*args)
+
+    spy.trace = solve.trace
+    monkeypatch.setattr(F, "_solve", spy)
+    scene = dl.Scene(mesh=dl.builtin(mesh), size=size, material=dl.Material(model="phong"))
+    F.fit(scene, dl.to_unorm8(dl.render(scene.with_overrides(color=(0.3, 0.6, 0.4), shininess=45.0))), fit=names)
+    problem, init = seen["args"]
+    residual, natural = F._residual_fn(problem)
+
+    def plain(u):
+        per = F._per_view(problem, natural(u))
+        return jnp.concatenate(
+            [F._view_value_and_jacobian(v, per, problem.loss, problem.loss_scale)[0] for v in problem.views]
+        )
+
+    @jax.jit
+    def both(u):
+        _, lin, _ = jax.linearize(residual, u, has_aux=True)
+        solved = lx.FunctionLinearOperator(lin, jax.eval_shape(lambda: u)).as_matrix()
+        n = jax.eval_shape(plain, u).shape[0]
+        return solved, jnp.concatenate([j.reshape(n, -1) for j in jax.tree.leaves(jax.jacfwd(plain)(u))], 1)
+
+    solved, expected = both(F._unconstrained(problem, init))
+    solved = solved[: expected.shape[0]]  # below: the unit-direction pins, no image residual
+    assert solved.shape == expected.shape and float(jnp.abs(expected).max()) > 0
+    np.testing.assert_allclose(solved, expected, rtol=1e-5, atol=1e-6 * float(jnp.abs(expected).max()))
+
+
 def test_second_fit_does_not_compile_again(compiles):
     scene = small_scene("phong", "phong", size=(32, 32))
     target = dl.to_unorm8(dl.render(scene.with_overrides(shininess=40.0)))
