@@ -35,6 +35,8 @@ import difflight as dl
 from difflight import fitting as fit_mod
 from difflight import reference
 
+from .common import without_compilation_cache
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # where `experiments` imports from
 SIZES = (128, 256, 512, 1024)
 COUNTS = (1_000, 10_000, 100_000, 1_000_000)
@@ -201,7 +203,7 @@ def bench_fit(rows, repeat: int):
     """Cold fits run in a new process each (no persistent compilation cache): in this one, the
     renders above have compiled the rasterization of these very shapes already. Each row carries
     ``gl_anchor_ms`` (`anchor_ms`), timed just before its fit."""
-    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env = without_compilation_cache()
     for size, interp in ((128, "phong"), (256, "phong"), (128, "gouraud")):
         anchor = anchor_ms(repeat)
         out = subprocess.run(

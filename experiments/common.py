@@ -20,6 +20,13 @@ def torus(model: str = "phong", interp: str = "phong", size: int = 128) -> dl.Sc
     return dl.preset("ex11_02").with_overrides(model=model, interp=interp, size=(size, size))
 
 
+def without_compilation_cache(env=None) -> dict:
+    """``env`` (the process's environment by default) without JAX's persistent-cache variables:
+    for a command measured cold, or one that keeps its own cache (``~/.cache/difflight/jax``)."""
+    env = os.environ if env is None else env
+    return {k: v for k, v in env.items() if not k.startswith(("JAX_COMPILATION_CACHE", "JAX_PERSISTENT_CACHE"))}
+
+
 def write_json(path: str, doc, indent: int = 2) -> str:
     """Write ``doc`` as JSON to ``path``, print the path, and return it."""
     import json

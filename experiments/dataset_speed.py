@@ -26,15 +26,14 @@ import time
 
 import numpy as np
 
-from .common import write_json
+from .common import without_compilation_cache, write_json
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def _run(code_root: str, dataset: str, home: str, out: str) -> dict:
     """One ``difflight fit-dataset`` of ``code_root``'s code in a new process with ``home``."""
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("JAX_COMPILATION_CACHE", "JAX_PERSISTENT_CACHE"))}
-    env.update(HOME=home, PYTHONPATH=code_root, JAX_PLATFORMS="cpu")  # the cache is HOME's, new or filled
+    env = {**without_compilation_cache(), "HOME": home, "PYTHONPATH": code_root, "JAX_PLATFORMS": "cpu"}  # HOME's cache
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     r = subprocess.run(

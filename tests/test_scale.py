@@ -8,6 +8,7 @@ import pytest
 
 import difflight as dl
 from difflight import memory
+from experiments.common import without_compilation_cache
 
 PROBE = r"""
 import sys, jax.monitoring as mon
@@ -19,14 +20,9 @@ print("HITS", len(hits), "RC", rc)
 """
 
 
-def without_cache(env):
-    """The environment without the test run's compilation cache (conftest): the command's own."""
-    return {k: v for k, v in env.items() if not k.startswith(("JAX_COMPILATION_CACHE", "JAX_PERSISTENT_CACHE"))}
-
-
 def test_cli_keeps_the_persistent_compilation_cache(tmp_path):
     """A second `difflight render` of the same shapes loads its programs from the cache."""
-    env = {**without_cache(os.environ), "HOME": str(tmp_path), "JAX_PLATFORMS": "cpu"}
+    env = {**without_compilation_cache(), "HOME": str(tmp_path), "JAX_PLATFORMS": "cpu"}
     out = []
     for k in range(2):
         r = subprocess.run(
@@ -73,7 +69,7 @@ def test_cli_cache_is_pruned_to_its_size_limit(tmp_path, monkeypatch):
     assert len(list(cache.glob("jit_*-cache"))) == 3
     # the command line prunes when it starts (here the interval is over), in a process of its
     # own: in this one it would move the session's compilation cache
-    env = {**without_cache(os.environ), "HOME": str(tmp_path), "JAX_PLATFORMS": "cpu"}
+    env = {**without_compilation_cache(), "HOME": str(tmp_path), "JAX_PLATFORMS": "cpu"}
     r = subprocess.run(
         [sys.executable, "-c", PRUNE_PROBE, str(tmp_path / "o.png")],
         env=env,
