@@ -20,7 +20,7 @@ except _metadata.PackageNotFoundError:  # a source tree that is not installed
     __version__ = "0+unknown"
 
 from . import ops
-from .capture import Capture, load_capture
+from .capture import Capture, load_capture, save_capture
 from .dataset import fit_dataset
 from .errors import InputError
 from .fitting import LOSSES, SOLVERS, FitResult, ViewResult, fit
@@ -60,6 +60,7 @@ __all__ = [
     "FitResult",
     "ViewResult",
     "load_capture",
+    "save_capture",
     "Capture",
     "fit_dataset",
     "loss_landscape",

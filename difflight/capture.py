@@ -6,6 +6,7 @@ A capture file is a scene file (`difflight.scene`) plus one ``[[view]]`` table p
 known intensity, say), and any of the scene file's tables (``[view.camera]``,
 ``[view.light]``, ``[view.mesh]`` for the pose, ``[view.material]``), whose keys override the
 top level's one by one. docs/scene-file.md ("Capture files") has the format and an example.
+`save_capture` writes one back, with a fit's values in place.
 """
 
 from __future__ import annotations
@@ -20,12 +21,13 @@ import numpy as np
 
 from .errors import InputError, outside_stacklevel
 from .image import read_image
-from .scene import Scene, scene_from_dict
+from .scene import Scene, scene_from_dict, scene_to_dict, write_atomic
 from .target import check_encoding
 
 VIEW_KEYS = {"target", "encoding", "hold", "size", "background", "mesh", "camera", "light", "material"}
 _TABLES = ("mesh", "camera", "light", "material")
 _MESH_SOURCE = ("path", "builtin")
+_SOURCE_KEYS = (*_MESH_SOURCE, "resolution")  # a mesh's source, written whole at one level
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,7 +106,7 @@ def load_capture(path: str | os.PathLike) -> Capture:
             raise InputError(f"{src}: hold: expected a list of parameter names, got {hold!r}")
         holds.append(tuple(hold))
         scene = scene_from_dict(view_document(doc, view), source=src, base_dir=base_dir)
-        file = os.path.join(base_dir, view["target"])
+        file = os.path.normpath(os.path.join(base_dir, view["target"]))
         try:
             image = read_image(file)
         except InputError as exc:
@@ -121,4 +123,53 @@ def load_capture(path: str | os.PathLike) -> Capture:
     return Capture(tuple(scenes), tuple(targets), tuple(encodings), tuple(paths), tuple(holds), name)
 
 
-__all__ = ["Capture", "VIEW_KEYS", "load_capture", "view_document"]
+def capture_to_dict(capture: Capture, scenes, folder: str) -> dict:
+    """The capture file's document for ``capture``'s targets seen as ``scenes`` (one per view, a
+    fit's `ViewResult.scene` s, say): what all views share at the top level, each view's own
+    values in its ``[[view]]`` table, the targets' paths relative to ``folder`` (where the file
+    goes). `load_capture` of it gives back ``scenes`` and the targets. Raises `InputError` when
+    there is not one scene per view."""
+    scenes = list(scenes)
+    if len(scenes) != len(capture.scenes):
+        raise InputError(f"{capture.source}: expected one scene per view ({len(capture.scenes)}), got {len(scenes)}")
+    docs = [scene_to_dict(s) for s in scenes]
+    top = {k: docs[0][k] for k in ("size", "background") if all(d[k] == docs[0][k] for d in docs)}
+    for table in _TABLES:
+        first = docs[0][table]
+        common = (k for k in first if k not in _SOURCE_KEYS)
+        top[table] = {k: first[k] for k in common if all(k in d[table] and d[table][k] == first[k] for d in docs)}
+    sources = [{k: d["mesh"][k] for k in _SOURCE_KEYS if k in d["mesh"]} for d in docs]
+    shared_source = all(s == sources[0] for s in sources)
+    if shared_source:
+        top["mesh"] = {**sources[0], **top["mesh"]}
+    views = []
+    for d, source, path, encoding, hold in zip(docs, sources, capture.paths, capture.encodings, capture.holds):
+        view = {"target": os.path.relpath(path, folder), "encoding": encoding}
+        if hold:
+            view["hold"] = list(hold)
+        view.update({k: d[k] for k in ("size", "background") if k not in top})
+        for table in _TABLES:
+            own = {
+                k: v
+                for k, v in d[table].items()
+                if k not in _SOURCE_KEYS and (k not in top[table] or top[table][k] != v)
+            }
+            if table == "mesh" and not shared_source:
+                own = {**source, **own}
+            if own:
+                view[table] = own
+        views.append(view)
+    return {**top, "view": views}
+
+
+def save_capture(capture: Capture, scenes, path: str | os.PathLike) -> str:
+    """Write ``capture`` with its views seen as ``scenes`` (`capture_to_dict`) to ``path`` as a
+    capture file, atomically; returns the path. ``difflight fit --capture C --save-scene
+    FITTED.toml`` writes the fitted one so."""
+    import tomli_w
+
+    path = os.fspath(path)
+    return write_atomic(path, tomli_w.dumps(capture_to_dict(capture, scenes, os.path.dirname(os.path.abspath(path)))))
+
+
+__all__ = ["Capture", "VIEW_KEYS", "capture_to_dict", "load_capture", "save_capture", "view_document"]

@@ -299,19 +299,12 @@ def _scene_text(scene, path: str, vertex_fit: bool) -> tuple[str, tuple | None]:
     return tomli_w.dumps(scene_to_dict(scene, spec)), mesh
 
 
-def _write_atomic(path: str, data) -> str:
-    tmp = path + ".tmp"
-    with open(tmp, "wb" if isinstance(data, bytes) else "w") as fh:
-        fh.write(data)
-    os.replace(tmp, path)
-    return path
-
-
 def cmd_fit(args) -> int:
 
     from . import fitting as fit_mod
     from . import image
     from .geometry_fit import GEOMETRY_NAMES, expand, moves_geometry
+    from .scene import write_atomic
     from .target import ENCODINGS
 
     names = [n.strip() for n in args.fit.split(",") if n.strip()]
@@ -376,12 +369,12 @@ def cmd_fit(args) -> int:
     _print_summary(res)
     paths = _write_images(out, res.image, target, args.encoding)
     if doc is not None:
-        paths.append(_write_atomic(args.json, doc))
+        paths.append(write_atomic(args.json, doc))
     if saved is not None:
         text, mesh = saved
         if mesh is not None:
-            paths.append(_write_atomic(*mesh))
-        paths.append(_write_atomic(args.save_scene, text))
+            paths.append(write_atomic(*mesh))
+        paths.append(write_atomic(args.save_scene, text))
     for path in paths:
         print(path)
     return 0 if res.success else 1
@@ -391,13 +384,13 @@ def _fit_capture(args, names) -> int:
     """``difflight fit --capture CAPTURE.toml``: a joint fit of the capture's images."""
 
     from . import fitting as fit_mod
-    from .capture import load_capture
+    from .capture import capture_to_dict, load_capture
+    from .scene import write_atomic
 
     for option, given in (
         ("TARGET", args.target is not None),
         ("SCENE", args.scene is not None),
         ("--encoding", args.encoding != "linear"),
-        ("--save-scene", args.save_scene is not None),
         ("--silhouette", args.silhouette is not None),
     ):
         if given:
@@ -410,6 +403,8 @@ def _fit_capture(args, names) -> int:
     _folder_of("-o", args.output)
     if args.json:
         _folder_of("--json", args.json)
+    if args.save_scene:
+        _folder_of("--save-scene", args.save_scene)
     capture = load_capture(args.capture)
     split = {
         k: [n.strip() for n in v.split(",") if n.strip()]
@@ -417,7 +412,14 @@ def _fit_capture(args, names) -> int:
         if v is not None
     }
     res = fit_mod.fit(capture, fit=names, **_solve_options(args, loss, loss_scale), **split)
+    # everything to write is made before the first file is: a mistake writes nothing
     doc = _json_text(args, res)
+    saved = None
+    if args.save_scene:
+        import tomli_w
+
+        folder = os.path.dirname(os.path.abspath(args.save_scene))
+        saved = tomli_w.dumps(capture_to_dict(capture, [v.scene for v in res.views], folder))
     print(f"shared by the {len(capture.scenes)} images:")
     _print_params(res.params, res.initial, res.stderr)
     for i, v in enumerate(res.views, start=1):
@@ -430,7 +432,9 @@ def _fit_capture(args, names) -> int:
     for i, (v, t, e) in enumerate(zip(res.views, capture.targets, capture.encodings), start=1):
         paths += _write_images(f"{stem}-{i}{ext or '.png'}", v.image, t, e)
     if doc is not None:
-        paths.append(_write_atomic(args.json, doc))
+        paths.append(write_atomic(args.json, doc))
+    if saved is not None:
+        paths.append(write_atomic(args.save_scene, saved))
     for path in paths:
         print(path)
     return 0 if res.success else 1
@@ -654,7 +658,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--max-steps", type=int, default=256)
     f.add_argument("--json", help="write the result as JSON here (an undetermined standard error: null)")
     f.add_argument(
-        "--save-scene", metavar="FITTED.toml", help="write the fitted scene here (a vertex fit: and FITTED.ply)"
+        "--save-scene",
+        metavar="FITTED.toml",
+        help="write the fitted scene here (a vertex fit: and FITTED.ply; with --capture: the fitted capture file)",
     )
     f.add_argument(
         "--silhouette", metavar="MASK.png", help="geometry fits: the coverage to fit (default: the target's alpha)"

@@ -465,11 +465,15 @@ def save_scene(scene: Scene, path: str | os.PathLike, mesh: dict | None = None) 
     back to the same scene; returns the path. mesh: as `scene_to_dict`."""
     import tomli_w
 
-    text = tomli_w.dumps(scene_to_dict(scene, mesh))
-    path = os.fspath(path)
+    return write_atomic(os.fspath(path), tomli_w.dumps(scene_to_dict(scene, mesh)))
+
+
+def write_atomic(path: str, data: str | bytes) -> str:
+    """Write ``data`` to ``path`` through a temporary file beside it, so that no half-written
+    file is ever left there; returns the path."""
     tmp = path + ".tmp"
-    with open(tmp, "w") as fh:
-        fh.write(text)
+    with open(tmp, "wb" if isinstance(data, bytes) else "w") as fh:
+        fh.write(data)
     os.replace(tmp, path)
     return path
 

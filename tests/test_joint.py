@@ -225,6 +225,52 @@ def test_fit_capture_writes_shared_and_per_view_results(capsys, capture_dir):
     assert dl.read_png(out / "fitted-2.png").shape == (32, 40, 3)
 
 
+def test_save_scene_with_a_capture_writes_the_fitted_capture(capsys, capture_dir):
+    """The fitted capture file holds the fit's values (shared at the top, each light in its
+    view), the same targets, and scenes whose renders are the fitted images written."""
+    from difflight.target import linear_to_srgb
+
+    out = capture_dir / "out"
+    out.mkdir()
+    rc, _, err = run(
+        capsys, "fit", "--capture", capture_dir / "capture.toml", "--fit", "color,shininess,light_direction",
+        "--json", out / "fit.json", "--save-scene", out / "fitted.toml", "-o", out / "fitted.png",
+    )  # fmt: skip
+    assert rc == 0, err
+    doc = json.loads((out / "fit.json").read_text())
+    original = capture.load_capture(capture_dir / "capture.toml")
+    fitted = capture.load_capture(out / "fitted.toml")
+    assert fitted.encodings == original.encodings and fitted.holds == original.holds
+    for mine, theirs in zip(fitted.targets, original.targets):
+        np.testing.assert_array_equal(mine, theirs)
+    for scene, start, view in zip(fitted.scenes, original.scenes, doc["views"]):
+        assert scene.material.color == pytest.approx(doc["params"]["color"], rel=1e-6)
+        assert scene.material.shininess == pytest.approx(doc["params"]["shininess"], rel=1e-6)
+        assert scene.light.direction == pytest.approx(view["params"]["light_direction"], rel=1e-6)
+        assert (scene.size, scene.rotate_deg) == (start.size, start.rotate_deg)
+    assert scene.light.direction != fitted.scenes[0].light.direction  # each view keeps its own light
+    np.testing.assert_array_equal(dl.render_unorm8(fitted.scenes[0]), dl.read_png(out / "fitted-1.png"))
+    srgb = dl.to_unorm8(linear_to_srgb(dl.render(fitted.scenes[1])))
+    np.testing.assert_array_equal(srgb, dl.read_png(out / "fitted-2.png"))
+
+
+def test_save_capture_round_trips_views_that_share_little(capture_dir, tmp_path):
+    """Views of other meshes, backgrounds and materials: each comes back as it was saved."""
+    cap = capture.load_capture(capture_dir / "capture.toml")
+    a, b = cap.scenes
+    b = dataclasses.replace(b, mesh=dl.builtin("torus"), mesh_spec={"builtin": "torus"}, background=(0.1, 0.2, 0.3))
+    b = b.with_overrides(color=(0.9, 0.1, 0.1))
+    folder = tmp_path / "elsewhere"
+    folder.mkdir()
+    dl.save_capture(cap, [a, b], folder / "saved.toml")
+    back = dl.load_capture(folder / "saved.toml")
+    assert [dl.scene_to_dict(s) for s in back.scenes] == [dl.scene_to_dict(s) for s in (a, b)]
+    assert back.paths == cap.paths and back.encodings == cap.encodings
+    with pytest.raises(dl.InputError, match=r"expected one scene per view \(2\), got 1"):
+        dl.save_capture(cap, [a], folder / "other.toml")
+    assert sorted(os.listdir(folder)) == ["saved.toml"]
+
+
 @pytest.mark.parametrize(
     "edit,names",
     [
