@@ -566,7 +566,8 @@ def cmd_fit_dataset(args) -> int:
             f"{'yes' if s['success'] else 'NO ':3s} {err:.4g}"
         )
     ok = sum(s["success"] for s in res["samples"])
-    print(f"{ok}/{len(res['samples'])} converged on {res['devices']} device(s) in {res['seconds']:.1f} s")
+    solves = f"{res['solves']} compiled solve{'s' if res['solves'] != 1 else ''}"
+    print(f"{ok}/{len(res['samples'])} converged on {res['devices']} device(s), {solves}, in {res['seconds']:.1f} s")
     if args.json:
         with open(args.json + ".tmp", "w") as fh:
             json.dump(res, fh, indent=2, sort_keys=True)

@@ -1,11 +1,13 @@
 """Fitting a whole dataset (``data_gen``'s layout): one compiled solve per shape class, over the
 JAX devices present.
 
-Samples that share a mesh, size, camera, model, interpolation and light kind form a group, which
-is rasterized once. Each sample is then one solve of `difflight.fit`'s (`difflight.fitting._solve`),
-and samples whose problems have the same static fields and shapes (a *shape class*: the same
-model, interpolation, light kind, fitted names, image size and fragment count, whatever their
-light or camera) share one compiled solve. Each class's solve is traced here and compiled on
+Samples that share a mesh, size, camera and interpolation form a group, which is rasterized once.
+Each sample is then one solve of `difflight.fit`'s (`difflight.fitting._solve`), and samples whose
+problems have the same static fields and shapes (a *shape class*: the same interpolation, light
+kind, image size and fragment count, whatever their model, light or camera) share one compiled
+solve. The model is data there (`difflight.reflect.by_index`), and a class fits the parameters
+that any of its light kind's samples fit: a model leaves those it does not read where they are,
+and a sample reports its own. Each class's solve is traced here and compiled on
 `difflight.xla.ahead`'s worker while the next is traced.
 
 The samples are dealt to the devices present in turn (sample k to device k mod n), each device
@@ -33,9 +35,10 @@ from jax.sharding import SingleDeviceSharding
 from .errors import InputError
 from .fitting import Problem, _solve, solver_of
 from .image import read_png
-from .parameters import DEFAULT_FIT, check_fit_names, with_defaults
+from .parameters import DEFAULT_FIT, PARAM_NAMES, check_fit_names, with_defaults
 from .pipeline import fixed_ahead, geometry_key, params_for
-from .scene import load_scene
+from .reflect import ANY_MODEL, MODELS
+from .scene import ShadingConfig, load_scene
 from .target import target_and_mask
 from .xla import ahead
 
@@ -55,8 +58,17 @@ def _load_manifest(root: str) -> dict:
     return doc
 
 
-def _group_key(scene, names):
-    return (scene.shading, tuple(names), *geometry_key(scene))
+def _group_key(scene):
+    """What a group's rasterization depends on: the interpolation and the geometry."""
+    return (scene.material.interp, *geometry_key(scene))
+
+
+def _class_names(samples) -> dict:
+    """Per light kind, the parameters any of its samples fits, in `PARAM_NAMES`' order."""
+    out: dict = {}
+    for _, start, names in samples:
+        out.setdefault(start.light.kind, set()).update(names)
+    return {kind: tuple(n for n in PARAM_NAMES if n in names) for kind, names in out.items()}
 
 
 def _shapes(tree, device):
@@ -73,12 +85,13 @@ def _class_key(args, device) -> tuple:
 
 
 class _Job(NamedTuple):
-    """One sample's fit: its manifest entry and start scene, its group's `Fixed` (made on first
-    call), its problem (traced against the `Fixed`'s shapes) and initial values, its device, its
-    shape class and its number of fitted pixels."""
+    """One sample's fit: its manifest entry, start scene and fitted names, its group's `Fixed`
+    (made on first call), its problem (traced against the `Fixed`'s shapes) and initial values,
+    its device, its shape class and its number of fitted pixels."""
 
     entry: dict
     start: object
+    names: tuple
     fixed: Callable
     problem: Problem
     init: dict
@@ -106,7 +119,8 @@ def fit_dataset(
     driver's, or ``target_difflight``). devices: the JAX devices to deal the fits to (default:
     this process's, ``jax.local_devices()``). Each sample starts from the lecture's defaults for
     what is fitted; the rest (light, geometry) is the sample's own. Per sample: id, model,
-    interp, light, params, true, loss, steps, success.
+    interp, light, params, true, loss, steps, success. "solves": how many solves it compiled (its
+    shape classes, on each device).
     """
     t0 = time.perf_counter()
     doc = _load_manifest(root)
@@ -114,12 +128,15 @@ def fit_dataset(
     # one device, the default: arrays left uncommitted, as `difflight.fit` leaves them
     placed = devices if len(devices) > 1 or devices[0] != jax.devices()[0] else [None]
     chosen = solver_of(solver, rtol, atol)  # a bad solver is refused before any work
-    groups: dict = {}
+    samples = []
     for entry in doc["samples"]:
         true = load_scene(os.path.join(root, entry["scene"]))
         names = tuple(check_fit_names(true, fit or DEFAULT_FIT[true.material.model]))
-        start = with_defaults(true, names)  # the fitted ones at the lecture's
-        groups.setdefault(_group_key(start, names), []).append((entry, start, names))
+        samples.append((entry, with_defaults(true, names), names))  # the fitted ones at the lecture's
+    solved = _class_names(samples)
+    groups: dict = {}
+    for sample in samples:
+        groups.setdefault(_group_key(sample[1]), []).append(sample)
     # each group rasterized (its per-pixel geometry compiling meanwhile), each sample's problem
     # made against its shapes and dealt to a device
     jobs, classes = [], {}
@@ -128,13 +145,15 @@ def fit_dataset(
         fixed = functools.cache(fixed)
         for entry, start, names in members:
             tf, m = target_and_mask(start, read_png(os.path.join(root, entry[target])), None)
-            base = params_for(start, names)
-            problem = Problem.single(start.shading, names, chosen, max_steps, info, base, tf, m.astype(np.float32))
-            init = {"shared": {n: np.asarray(base[n], np.float32) for n in names}, "own": ({},)}
+            both = solved[start.light.kind]
+            base = {**params_for(start, both), "model_index": np.int32(MODELS.index(start.material.model))}
+            config = ShadingConfig(ANY_MODEL, start.material.interp, start.light.kind)
+            problem = Problem.single(config, both, chosen, max_steps, info, base, tf, m.astype(np.float32))
+            init = {"shared": {n: np.asarray(base[n], np.float32) for n in both}, "own": ({},)}
             device = placed[len(jobs) % len(placed)]
             key = _class_key((problem, init), device)
             classes.setdefault(key, []).append(len(jobs))
-            jobs.append(_Job(entry, start, fixed, problem, init, device, key, float(m.sum())))
+            jobs.append(_Job(entry, start, names, fixed, problem, init, device, key, float(m.sum())))
     # each class's solve traced here and compiled on the worker while the next is traced
     compiled = {}
     for key, idx in classes.items():
@@ -155,8 +174,8 @@ def fit_dataset(
                 "model": job.start.shading.model,
                 "interp": job.start.shading.interp,
                 "light": job.start.shading.light,
-                "params": {n: np.asarray(v).tolist() for n, v in natural.items()},
-                "true": {n: job.entry["params"].get(n) for n in natural},
+                "params": {n: np.asarray(natural[n]).tolist() for n in job.names},
+                "true": {n: job.entry["params"].get(n) for n in job.names},
                 "loss": float(rss) / (job.pixels * 3),
                 "steps": int(steps),
                 "success": bool(ok),
@@ -166,6 +185,7 @@ def fit_dataset(
     return {
         "samples": out,
         "devices": len(devices),
+        "solves": len(compiled),
         "seconds": time.perf_counter() - t0,
         "root": os.path.basename(os.path.abspath(root)),
     }

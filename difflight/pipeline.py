@@ -21,7 +21,7 @@ from . import interpolate as interp_mod
 from .errors import InputError, outside_stacklevel
 from .image import finish, finish_unorm8
 from .parameters import PARAM_NAMES, start_values
-from .reflect import REFLECTION, light_vector
+from .reflect import SHADERS, light_vector
 from .scene import Scene, ShadingConfig
 from .xla import ahead, jit
 
@@ -165,7 +165,7 @@ def _fragment_colors(config: ShadingConfig, fixed: Fixed, params: dict):
     """``gl_FragColor`` per fragment: (N, 3), unclamped."""
     model, interp, light = config
     surf = fixed.surface
-    f = REFLECTION[model]
+    f = SHADERS[model]
     if interp == "gouraud":
         pos, n, v = surf.vertex_position, surf.vertex_normal, surf.vertex_view
         color = interp_mod.gouraud(f(n, light_vector(light, pos, fixed.light_matrix, params), v, params), surf)

@@ -30,6 +30,7 @@ grazing and back-facing normals, and zero vectors.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from .fp32 import dot, mat_vec, mul, normalize, reflect, safe_pow
@@ -106,6 +107,18 @@ def minnaert(N, L, V, p):
 
 
 REFLECTION = {"lambert": lambert, "phong": phong, "blinn": blinn, "toon": toon, "minnaert": minnaert}
+ANY_MODEL = "any"  # a shading's model chosen at run time, by ``p["model_index"]`` (`by_index`)
+
+
+def by_index(N, L, V, p):
+    """The model ``MODELS[p["model_index"]]`` (an int32 array), chosen at run time: one compiled
+    program shades all five, as a dataset's fits of several models share one solve
+    (`difflight.dataset`). Each branch is that model's function, so the colours are its; ``p``
+    holds every parameter the five read."""
+    return jax.lax.switch(p["model_index"], [REFLECTION[m] for m in MODELS], N, L, V, p)
+
+
+SHADERS = {**REFLECTION, ANY_MODEL: by_index}  # what `difflight.pipeline` shades with, by config's model
 
 
 def light_vector(kind: str, position, light_matrix, p):

@@ -16,6 +16,8 @@ import pytest
 import difflight as dl
 from difflight import fitting as F
 from difflight import fp32, parameters, pipeline
+from difflight.reflect import ANY_MODEL, MODELS
+from difflight.scene import ShadingConfig
 
 SPHERE = dl.builtin("sphere")
 LIGHTS = {"directional": dl.Light(kind="directional"), "point": dl.Light(kind="point", position=(2.5, 2.0, 3.0))}
@@ -213,6 +215,16 @@ def test_a_fits_shading_and_a_batched_one_give_the_renders_values(model):
             )
             _, _, img = F._value_and_jacobian(view, theta, "l2", jnp.float32(1.0))
             np.testing.assert_array_equal(np.asarray(img), want, err_msg=f"{model}/{interp}/{light}: fit")
+            # a dataset's solve: the model as data, every model's parameters fitted (`difflight.dataset`)
+            every = ("color", "shininess", "k") + names_l[len(names) :]
+            data = dataclasses.replace(
+                view,
+                config=ShadingConfig(ANY_MODEL, interp, light),
+                names=every,
+                base={**base, "model_index": jnp.int32(MODELS.index(model))},
+            )
+            _, _, img = F._value_and_jacobian(data, {n: base[n] for n in every}, "l2", jnp.float32(1.0))
+            np.testing.assert_array_equal(np.asarray(img), want, err_msg=f"{model}/{interp}/{light}: model as data")
             batch = jax.jit(jax.vmap(f))({n: jnp.stack([base[n]] * 2) for n in names_l})
             np.testing.assert_array_equal(np.asarray(batch[1]), want, err_msg=f"{model}/{interp}/{light}: vmap")
 
