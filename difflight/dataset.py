@@ -3,11 +3,11 @@ JAX devices present.
 
 Samples that share a mesh, size, camera and interpolation form a group, which is rasterized once.
 Each sample is then one solve of `difflight.fit`'s (`difflight.fitting._solve`), and samples whose
-problems have the same static fields and shapes (a *shape class*: the same interpolation, light
-kind, image size and fragment count, whatever their model, light or camera) share one compiled
-solve. The model is data there (`difflight.reflect.by_index`), and a class fits the parameters
-that any of its light kind's samples fit: a model leaves those it does not read where they are,
-and a sample reports its own. Each class's solve is traced here and compiled on
+problems have the same static fields and shapes (a *shape class*: the same interpolation, image
+size and fragment count, whatever their model, light or camera) share one compiled solve. The
+model and the light kind are data there (`difflight.reflect.by_index`, `ANY_LIGHT`), and every
+solve fits the parameters that any sample fits: a model leaves those it does not read where they
+are, and a sample reports its own. Each class's solve is traced here and compiled on
 `difflight.xla.ahead`'s worker while the next is traced.
 
 The samples are dealt to the devices present in turn (sample k to device k mod n), each device
@@ -35,9 +35,9 @@ from jax.sharding import SingleDeviceSharding
 from .errors import InputError
 from .fitting import Problem, _solve, solver_of
 from .image import read_png
-from .parameters import DEFAULT_FIT, PARAM_NAMES, check_fit_names, with_defaults
+from .parameters import BY_NAME, DEFAULT_FIT, PARAM_NAMES, check_fit_names, with_defaults
 from .pipeline import fixed_ahead, geometry_key, params_for
-from .reflect import ANY_MODEL, MODELS
+from .reflect import ANY_LIGHT, ANY_MODEL, LIGHT_KINDS, MODELS
 from .scene import ShadingConfig, load_scene
 from .target import target_and_mask
 from .xla import ahead
@@ -63,12 +63,22 @@ def _group_key(scene):
     return (scene.material.interp, *geometry_key(scene))
 
 
-def _class_names(samples) -> dict:
-    """Per light kind, the parameters any of its samples fits, in `PARAM_NAMES`' order."""
-    out: dict = {}
-    for _, start, names in samples:
-        out.setdefault(start.light.kind, set()).update(names)
-    return {kind: tuple(n for n in PARAM_NAMES if n in names) for kind, names in out.items()}
+def _solved_names(samples) -> tuple:
+    """The parameters any sample fits, in `PARAM_NAMES`' order: what every solve fits."""
+    fitted = {n for _, _, names in samples for n in names}
+    return tuple(n for n in PARAM_NAMES if n in fitted)
+
+
+def _base(start, names) -> dict:
+    """The parameters a shading of any model and light kind reads, at the scene's values, with
+    the indices that choose its model and light (`difflight.reflect.by_index`, `ANY_LIGHT`)."""
+    lights = {n: BY_NAME[n].value(start) for n in ("light_direction", "light_position")}
+    return {
+        **lights,
+        **params_for(start, names),
+        "model_index": np.int32(MODELS.index(start.material.model)),
+        "light_index": np.int32(LIGHT_KINDS.index(start.light.kind)),
+    }
 
 
 def _shapes(tree, device):
@@ -133,7 +143,7 @@ def fit_dataset(
         true = load_scene(os.path.join(root, entry["scene"]))
         names = tuple(check_fit_names(true, fit or DEFAULT_FIT[true.material.model]))
         samples.append((entry, with_defaults(true, names), names))  # the fitted ones at the lecture's
-    solved = _class_names(samples)
+    solved = _solved_names(samples)
     groups: dict = {}
     for sample in samples:
         groups.setdefault(_group_key(sample[1]), []).append(sample)
@@ -145,11 +155,10 @@ def fit_dataset(
         fixed = functools.cache(fixed)
         for entry, start, names in members:
             tf, m = target_and_mask(start, read_png(os.path.join(root, entry[target])), None)
-            both = solved[start.light.kind]
-            base = {**params_for(start, both), "model_index": np.int32(MODELS.index(start.material.model))}
-            config = ShadingConfig(ANY_MODEL, start.material.interp, start.light.kind)
-            problem = Problem.single(config, both, chosen, max_steps, info, base, tf, m.astype(np.float32))
-            init = {"shared": {n: np.asarray(base[n], np.float32) for n in both}, "own": ({},)}
+            base = _base(start, solved)
+            config = ShadingConfig(ANY_MODEL, start.material.interp, ANY_LIGHT)
+            problem = Problem.single(config, solved, chosen, max_steps, info, base, tf, m.astype(np.float32))
+            init = {"shared": {n: np.asarray(base[n], np.float32) for n in solved}, "own": ({},)}
             device = placed[len(jobs) % len(placed)]
             key = _class_key((problem, init), device)
             classes.setdefault(key, []).append(len(jobs))

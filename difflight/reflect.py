@@ -108,6 +108,7 @@ def minnaert(N, L, V, p):
 
 REFLECTION = {"lambert": lambert, "phong": phong, "blinn": blinn, "toon": toon, "minnaert": minnaert}
 ANY_MODEL = "any"  # a shading's model chosen at run time, by ``p["model_index"]`` (`by_index`)
+ANY_LIGHT = "any"  # a shading's light kind chosen at run time, by ``p["light_index"]`` (`light_vector`)
 
 
 def by_index(N, L, V, p):
@@ -124,11 +125,16 @@ SHADERS = {**REFLECTION, ANY_MODEL: by_index}  # what `difflight.pipeline` shade
 def light_vector(kind: str, position, light_matrix, p):
     """``L`` (..., 3) float32 at eye-space points ``position`` (..., 3) for a light given in world space.
 
-    kind: one of `LIGHT_KINDS`. light_matrix: (4, 4) float32, world -> eye (``uLightMatrix``).
+    kind: one of `LIGHT_KINDS`, or `ANY_LIGHT` for ``LIGHT_KINDS[p["light_index"]]`` chosen at
+    run time (an int32 array; ``p`` then holds both lights' parameters), as a dataset's fits of
+    both kinds share one solve. light_matrix: (4, 4) float32, world -> eye (``uLightMatrix``).
     p: the parameters, with ``light_direction`` (3,) or ``light_position`` (3,) by ``kind``.
     directional: ``normalize(mat3(uLightMatrix) * uLightDirection)``.
     point: ``normalize(p - q)`` with ``q = (uLightMatrix * vec4(uPointLightLocation, 1)).xyz``.
     """
+    if kind == ANY_LIGHT:
+        branches = [lambda x, m, p, k=k: light_vector(k, x, m, p) for k in LIGHT_KINDS]
+        return jax.lax.switch(p["light_index"], branches, position, light_matrix, p)
     m = light_matrix
     if kind == "directional":  # fenced: computed once, not once per fragment (`difflight.xla.fence`)
         return jnp.broadcast_to(fence(normalize(mat_vec(m[:3, :3], p["light_direction"]))), position.shape)

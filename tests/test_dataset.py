@@ -63,9 +63,9 @@ def test_two_devices_give_the_same_fits_as_one(dataset, tmp_path):
     two = _run(dataset, tmp_path / "two.json", 2)
     assert one["devices"] == 1 and two["devices"] == 2
     assert [s["id"] for s in one["samples"]] == [s["id"] for s in two["samples"]]
-    # one compiled solve per interpolation and light kind, whatever the models (five here)
-    assert len({s["model"] for s in one["samples"]}) == 5
-    assert one["solves"] == len({(s["interp"], s["light"]) for s in one["samples"]}), one["solves"]
+    # one compiled solve per interpolation, whatever the models (five here) and light kinds (two)
+    assert len({s["model"] for s in one["samples"]}) == 5 and len({s["light"] for s in one["samples"]}) == 2
+    assert one["solves"] == len({s["interp"] for s in one["samples"]}), one["solves"]
     for a, b in zip(one["samples"], two["samples"]):
         assert a["success"] and b["success"], (a, b)
         assert (a["params"], a["steps"], a["loss"]) == (b["params"], b["steps"], b["loss"]), (a, b)

@@ -16,7 +16,7 @@ import pytest
 import difflight as dl
 from difflight import fitting as F
 from difflight import fp32, parameters, pipeline
-from difflight.reflect import ANY_MODEL, MODELS
+from difflight.reflect import ANY_LIGHT, ANY_MODEL, MODELS
 from difflight.scene import ShadingConfig
 
 SPHERE = dl.builtin("sphere")
@@ -215,13 +215,20 @@ def test_a_fits_shading_and_a_batched_one_give_the_renders_values(model):
             )
             _, _, img = F._value_and_jacobian(view, theta, "l2", jnp.float32(1.0))
             np.testing.assert_array_equal(np.asarray(img), want, err_msg=f"{model}/{interp}/{light}: fit")
-            # a dataset's solve: the model as data, every model's parameters fitted (`difflight.dataset`)
+            # a dataset's solve: the model and the light kind as data, every model's parameters
+            # fitted (`difflight.dataset`)
             every = ("color", "shininess", "k") + names_l[len(names) :]
+            lights = {"light_direction": scene.light.direction, "light_position": scene.light.position}
+            indices = {"model_index": MODELS.index(model), "light_index": dl.LIGHT_KINDS.index(light)}
             data = dataclasses.replace(
                 view,
-                config=ShadingConfig(ANY_MODEL, interp, light),
+                config=ShadingConfig(ANY_MODEL, interp, ANY_LIGHT),
                 names=every,
-                base={**base, "model_index": jnp.int32(MODELS.index(model))},
+                base={
+                    **{n: jnp.float32(v) for n, v in lights.items()},
+                    **base,
+                    **{n: jnp.int32(v) for n, v in indices.items()},
+                },
             )
             _, _, img = F._value_and_jacobian(data, {n: base[n] for n in every}, "l2", jnp.float32(1.0))
             np.testing.assert_array_equal(np.asarray(img), want, err_msg=f"{model}/{interp}/{light}: model as data")
