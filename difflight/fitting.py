@@ -35,7 +35,7 @@ import optimistix as optx
 
 from .capture import Capture
 from .errors import InputError, outside_stacklevel
-from .geometry_fit import fit_geometry, fitted_scene, moves_geometry
+from .geometry_fit import CAMERA_NAMES, expand, fit_geometry, fit_views, fitted_scene, moves_geometry
 from .parameters import BOUNDS, BY_NAME, check_fit_names, from_unconstrained, spread_start, to_unconstrained
 from .pipeline import Fixed, fixed_ahead, geometry_key, params_for, shade
 from .scene import Scene, ShadingConfig
@@ -520,12 +520,18 @@ def check_loss(loss, loss_scale) -> tuple[str, float]:
     return loss, c
 
 
+def _per_image_by_default(name: str) -> bool:
+    """Whether a joint fit gives each image its own ``name`` unless told: a light's, a camera's."""
+    return name in CAMERA_NAMES or (name in BY_NAME and BY_NAME[name].section == "light")
+
+
 def _split(names, shared, per_image, several: bool) -> tuple[tuple, tuple]:
     """The fitted ``names`` as (shared, own per view): as given, or by default the material's
-    shared and the light's per image. Raises `InputError` for a name in neither or in both."""
+    and the pose shared, the light's and the camera's per image. Raises `InputError` for a name
+    in neither or in both."""
     names = tuple(dict.fromkeys(names))
     if shared is None and per_image is None:
-        per_image = [n for n in names if BY_NAME[n].section == "light"] if several else []
+        per_image = [n for n in names if _per_image_by_default(n)] if several else []
     if isinstance(shared, str):
         shared = [shared]
     if isinstance(per_image, str):
@@ -550,6 +556,21 @@ def _split(names, shared, per_image, several: bool) -> tuple[tuple, tuple]:
             f"fits), got every one per image ({', '.join(names)})"
         )
     return tuple(n for n in names if n in shared), tuple(n for n in names if n in per_image)
+
+
+def _holds(hold, n: int, per_names) -> list[list[str]]:
+    """``hold`` as one list of per-image names per scene, checked."""
+    if hold is not None and not isinstance(hold, (list, tuple)):
+        raise InputError(f"hold: expected one list of names per scene ({n}), got {hold!r}")
+    holds = [[] for _ in range(n)] if hold is None else _as_list(hold, n, "hold")
+    holds = [[h] if isinstance(h, str) else list(h or ()) for h in holds]
+    for h in holds:
+        for name in h:
+            if name not in per_names:
+                raise InputError(
+                    f"hold: expected names among the per-image ones ({', '.join(per_names)}), got {name!r}"
+                )
+    return holds
 
 
 def _as_list(value, n: int, label: str) -> list:
@@ -650,21 +671,29 @@ def fit(
     masks = _as_list(mask, len(scenes), "mask")
     encodings = [check_encoding(e) for e in _as_list(encoding, len(scenes), "encoding")]
     if moves_geometry(fit):
-        if several:
-            raise InputError(
-                "fit: a joint fit of several images moves material and light; expected no geometry, got "
-                + ", ".join(n for n in fit if moves_geometry([n]))
-            )
         if starts != 1:
             raise InputError(f"starts: a fit that moves geometry runs one start, from the scene's values; got {starts}")
         if solver.minimiser:
             raise InputError(  # the type's name: an optimistix solver's repr runs over several lines
                 f"solver: a fit that moves geometry expects a least-squares solver, got {type(solver.optx).__name__}"
             )
-        if loss != "l2" or encodings[0] != "linear":
+        odd = next((e for e in encodings if e != "linear"), "linear")
+        if loss != "l2" or odd != "linear":
             raise InputError(
                 f"loss, encoding: a fit that moves geometry fits a linear target by least squares; expected l2 and "
-                f"linear, got {loss} and {encodings[0]}"
+                f"linear, got {loss} and {odd}"
+            )
+        if several:
+            if silhouette is not None:
+                raise InputError("silhouette: a joint fit takes each image's silhouette from its alpha; expected None")
+            if any(t is None for t in targets):
+                raise InputError("target: expected an image (or a path) per scene to fit, got none for some")
+            names = expand(fit)
+            given = [None if g is None else expand([g] if isinstance(g, str) else g) for g in (shared, per_image)]
+            shared_names, per_names = _split(names, *given, True)
+            holds = _holds(hold, len(scenes), per_names)
+            return fit_views(
+                scenes, targets, shared_names, per_names, solver, masks=masks, holds=holds, max_steps=max_steps
             )
         return fit_geometry(
             scene,
@@ -682,14 +711,7 @@ def fit(
     for s in scenes:
         check_fit_names(s, fit)
     shared_names, per_names = _split(fit, shared, per_image, several)
-    if hold is not None and not isinstance(hold, (list, tuple)):
-        raise InputError(f"hold: expected one list of names per scene ({len(scenes)}), got {hold!r}")
-    holds = [[] for _ in scenes] if hold is None else _as_list(hold, len(scenes), "hold")
-    holds = [[h] if isinstance(h, str) else list(h or ()) for h in holds]
-    for h in holds:
-        for n in h:
-            if n not in per_names:
-                raise InputError(f"hold: expected names among the per-image ones ({', '.join(per_names)}), got {n!r}")
+    holds = _holds(hold, len(scenes), per_names)
     own_names = tuple(tuple(n for n in per_names if n not in h) for h in holds)
     loaded = [load_target(s, t, m, e) for s, t, m, e in zip(scenes, targets, masks, encodings)]
     bases = [params_for(s, fit) for s in scenes]

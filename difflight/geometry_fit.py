@@ -57,6 +57,7 @@ GEOMETRY = (
 )
 GEOMETRY_NAMES = tuple(g.name for g in GEOMETRY)
 GROUPS = {"pose": ("translate", "rotate", "scale")}  # a name that stands for several
+CAMERA_NAMES = ("camera_eye", "camera_target", "fovy")  # a joint fit's per image by default
 _FOVY_MAX = math.pi  # fovy in (0, pi) radians, kept by a sigmoid of fovy / pi
 
 
@@ -254,6 +255,26 @@ def _solve(problem: GeometryProblem, u0: dict):
 
 
 @eqx.filter_jit
+def _solve_views(problems: tuple, u0: dict):
+    """One solve of several images (`fit_views`): ``u0`` is {"shared": {...}, "own": ({...}, ...)},
+    each view's residuals those of its own problem at the shared values and its own."""
+
+    def fn(u, _):
+        parts = [residuals(p, _natural_all(p.names, {**u["shared"], **own})) for p, own in zip(problems, u["own"])]
+        for part in (u["shared"], *u["own"]):
+            parts += [(jnp.sum(part[n] * part[n]) - 1.0)[None] for n in part if BOUNDS.get(n) == "direction"]
+        return jnp.concatenate(parts)
+
+    head = problems[0]
+    sol = optx.least_squares(fn, head.solver.optx, u0, max_steps=head.max_steps, throw=False)
+    natural = {
+        "shared": _natural_all(tuple(u0["shared"]), sol.value["shared"]),
+        "own": tuple(_natural_all(tuple(o), v) for o, v in zip(u0["own"], sol.value["own"])),
+    }
+    return natural, sol.result, sol.stats["num_steps"]
+
+
+@eqx.filter_jit
 def _jacobian(problem: GeometryProblem, theta: dict):
     """The residuals and their Jacobian in the natural values (a dict of (n, size))."""
 
@@ -281,25 +302,39 @@ def jacobian_check(problem: GeometryProblem, theta: dict, direction: dict, h: fl
 def refine_exact(problem: GeometryProblem, scene: Scene, rotation0, natural: dict, blurs, max_steps: int, on_step=None):
     """Levenberg-Marquardt on the GL-exact image's residuals (`exact_residuals`) with the
     continuous image's Jacobian, over the geometry names other than vertices, at each residual
-    blur of ``blurs``: a step is taken where the exact image's blurred loss goes down. At the
-    pose that drew a GL target the residual is zero, so the continuous image's own errors do
-    not move the optimum. Where no damping of a step along the fit's Jacobian lowers the exact
-    loss, the Jacobian with the other visibility term (`FALLBACK`: the nvdiffrast-style one,
-    better on a mesh whose triangles span pixels) is tried, and kept while it leads down; the
-    level ends when neither does. on_step: called with the natural values after each step
-    taken. Returns (natural, steps: the Jacobians computed)."""
+    blur of ``blurs`` (`exact_lm`). At the pose that drew a GL target the residual is zero, so
+    the continuous image's own errors do not move the optimum. on_step: called with the natural
+    values after each step taken. Returns (natural, steps: the Jacobians computed)."""
     free = [n for n in problem.names if n in GEOMETRY_NAMES and n != "vertices"]
+
+    def residual_of(sigma, nat):
+        return exact_residuals(dataclasses.replace(problem, blur=jnp.float32(sigma)), scene, rotation0, nat)
+
+    def jacobian_of(sigma, term, nat):
+        return _jacobian(dataclasses.replace(problem, blur=jnp.float32(sigma), antialias=term), nat)[1]
+
+    terms = [problem.antialias] + [a for a in FALLBACK if a != problem.antialias]
+    return exact_lm(residual_of, jacobian_of, natural, free, terms, blurs, max_steps, on_step)
+
+
+def exact_lm(residual_of, jacobian_of, natural: dict, free, terms, blurs, max_steps: int, on_step=None):
+    """Levenberg-Marquardt on the host, over the entries ``free`` of ``natural`` (a dict of
+    arrays), at each residual blur of ``blurs``: a step is taken where the residual's loss goes
+    down. residual_of(sigma, natural): float64 (n,), or None outside the domain;
+    jacobian_of(sigma, term, natural): {key: (n, size)} for each key of ``free``, with the
+    visibility term ``term``. Where no damping of a step along the first of ``terms`` lowers the
+    loss, the next is tried (`FALLBACK`), and kept while it leads down; a level ends when none
+    does. Returns (natural, steps: the Jacobians computed)."""
     natural = {n: jnp.asarray(v) for n, v in natural.items()}
-    sizes = np.cumsum([0] + [int(np.size(natural[n])) for n in free])  # each name's slice of a step
+    sizes = np.cumsum([0] + [int(np.size(natural[n])) for n in free])  # each entry's slice of a step
     steps = 0
     for sigma in blurs:
-        p = dataclasses.replace(problem, blur=jnp.float32(sigma))
-        r = exact_residuals(p, scene, rotation0, natural)
+        r = residual_of(sigma, natural)
         f, lam = float(r @ r), 1e-3
-        terms, failed = [problem.antialias] + [a for a in FALLBACK if a != problem.antialias], set()
+        failed = set()
         term = terms[0]
         while steps < max_steps and f > 0:  # 0: the target's own pose
-            _, jac = _jacobian(dataclasses.replace(p, antialias=term), natural)
+            jac = jacobian_of(sigma, term, natural)
             steps += 1
             J = np.concatenate([np.asarray(jac[n], np.float64) for n in free], 1)
             a, g = J.T @ J, J.T @ r
@@ -310,7 +345,7 @@ def refine_exact(problem: GeometryProblem, scene: Scene, rotation0, natural: dic
                 cand = dict(natural)
                 for n, i, j in zip(free, sizes[:-1], sizes[1:]):
                     cand[n] = natural[n] + jnp.asarray(d[i:j].reshape(np.shape(natural[n])), jnp.float32)
-                rc = exact_residuals(p, scene, rotation0, cand)
+                rc = residual_of(sigma, cand)
                 fc = float(rc @ rc) if rc is not None else math.inf
                 if fc < f:
                     taken, small = True, f - fc <= 1e-7 * f
@@ -429,10 +464,17 @@ def _rotation(w: np.ndarray, rotation0: np.ndarray) -> np.ndarray:
 
 
 def _standard_errors(names, natural, jac: dict, rss: float, n_obs: int, rotation0) -> dict:
-    """Gauss-Newton standard errors ``sqrt(diag(s^2 (J^T J)^-1))`` under the reported names; a
-    direction the residuals do not determine (a symmetry: J^T J singular there) gives inf for
-    every value it moves."""
+    """Gauss-Newton standard errors ``sqrt(diag(s^2 (J^T J)^-1))`` under the reported names
+    (`standard_errors`)."""
     J = np.concatenate([np.asarray(jac[n], np.float64) for n in names], axis=1)
+    return dict(standard_errors([(n, natural[n], rotation0) for n in names], J, rss, n_obs))
+
+
+def standard_errors(entries, J: np.ndarray, rss: float, n_obs: int) -> list[tuple[str, np.ndarray]]:
+    """Gauss-Newton standard errors ``sqrt(diag(s^2 (J^T J)^-1))`` of ``entries`` ((name, natural
+    value, start rotation) each, the columns of ``J`` in order), as (reported name, error) in
+    that order; a direction the residuals do not determine (a symmetry: J^T J singular there)
+    gives inf for every value it moves."""
     jtj = J.T @ J
     p = jtj.shape[0]
     s2 = rss / max(n_obs - p, 1)
@@ -443,27 +485,27 @@ def _standard_errors(names, natural, jac: dict, rss: float, n_obs: int, rotation
     var = np.diag(cov).copy()
     undetermined = (np.abs(evecs[:, free]) > 1e-3).any(axis=1) if free.any() else np.zeros(p, bool)
     var[undetermined] = np.inf
-    out, k = {}, 0
-    for n in names:
-        size = int(np.prod(np.shape(natural[n]))) or 1
+    out, k = [], 0
+    for n, value, rotation0 in entries:
+        size = int(np.prod(np.shape(value))) or 1
         cols = slice(k, k + size)
         se = np.sqrt(np.clip(var[cols], 0, None))
         if n == "rotate":
             # the tangent rotation's covariance mapped to the Euler angles (numerical Jacobian)
-            w = np.asarray(natural[n], np.float64)
+            w = np.asarray(value, np.float64)
             e0 = geo.euler_deg(_rotation(w, rotation0))
             d = np.stack(
                 [(geo.euler_deg(_rotation(w + 1e-6 * np.eye(3)[i], rotation0)) - e0) / 1e-6 for i in range(3)], 1
             )
             c = cov[cols, cols]
             if undetermined[cols].any():
-                out["rotate_deg"] = np.full(3, np.inf, np.float32)
+                out.append(("rotate_deg", np.full(3, np.inf, np.float32)))
             else:
-                out["rotate_deg"] = np.sqrt(np.clip(np.diag(d @ c @ d.T), 0, None)).astype(np.float32)
+                out.append(("rotate_deg", np.sqrt(np.clip(np.diag(d @ c @ d.T), 0, None)).astype(np.float32)))
         elif n == "fovy":
-            out["fovy_deg"] = np.float32(math.degrees(float(se[0])))
+            out.append(("fovy_deg", np.float32(math.degrees(float(se[0])))))
         else:
-            out[n] = se.reshape(np.shape(natural[n])).astype(np.float32)
+            out.append((n, se.reshape(np.shape(value)).astype(np.float32)))
         k += size
     return out
 
@@ -665,6 +707,173 @@ def fit_geometry(scene: Scene, target, names, solver, *, blurs=BLURS, exact_blur
     )
 
 
+def _views_jacobian(problems, natural_of, keys, term=None):
+    """The Jacobian of several images' stacked residuals in the entries ``keys`` ((None, name):
+    shared, (i, name): image i's own), each a (rows, size) float64 array, zero in the rows of the
+    images an entry does not move; and the residuals' counts per image."""
+    jacs = []
+    for i, p in enumerate(problems):
+        q = p if term is None else dataclasses.replace(p, antialias=term)
+        r, jac = _jacobian(q, natural_of(i))
+        jacs.append((int(r.shape[0]), jac))
+    out = {}
+    for slot, n in keys:
+        blocks = [
+            np.asarray(jac[n], np.float64)
+            if slot is None or slot == i
+            else np.zeros((rows, int(np.size(natural_of(slot)[n]))), np.float64)
+            for i, (rows, jac) in enumerate(jacs)
+        ]
+        out[(slot, n)] = np.concatenate(blocks, 0)
+    return out
+
+
+def fit_views(scenes, targets, shared, own, solver, *, masks=None, holds=None, max_steps: int = 256,
+              blurs=BLURS, exact_blurs=EXACT_BLURS):  # fmt: skip
+    """`difflight.fit` of several images for a fit that moves geometry: the ``shared`` names
+    (pose, material, ...) take one value for all images, the ``own`` ones (their cameras and
+    lights, or a pose per image) one per image, less those of ``holds`` (per image). The
+    continuous solve and the GL-exact refinement of `fit_geometry` run on the images' stacked
+    residuals; then the material and light once more at the fitted geometry (`difflight.fit`'s
+    joint fit). A shared geometry value must start equal in every image (one object seen by
+    several cameras). Returns a `FitResult` with ``views``; raises `InputError`."""
+    from .fitting import FitResult, ViewResult
+    from .fitting import fit as material_fit
+    from .pipeline import render
+
+    t0 = time.perf_counter()
+    n_img = len(scenes)
+    if "vertices" in shared + own:
+        raise InputError(f"fit: vertices: expected a fit of one image, got a joint fit of {n_img}")
+    holds = [tuple(h) for h in (holds or [()] * n_img)]
+    masks = masks or [None] * n_img
+    owns = [tuple(n for n in own if n not in h) for h in holds]
+    setups = [
+        setup(sc, t, shared + o, solver, mask=m, max_steps=max_steps)
+        for sc, t, m, o in zip(scenes, targets, masks, owns)
+    ]
+    for n in (n for n in shared if n in GEOMETRY_NAMES):
+        starts = [su.rotation0 if n == "rotate" else su.init[n] for su in setups]
+        differ = [i + 1 for i, v in enumerate(starts) if not np.allclose(v, starts[0], rtol=0, atol=1e-6)]
+        if differ:
+            raise InputError(
+                f"shared: {n} starts at another value in image {differ[0]} than in image 1; expected one start for "
+                f"a shared {n} (one object seen by several cameras), or {n} per image"
+            )
+    problems = tuple(su.problem for su in setups)
+    u0 = {
+        "shared": {n: _unconstrained(n, jnp.asarray(setups[0].init[n])) for n in shared},
+        "own": tuple({n: _unconstrained(n, jnp.asarray(su.init[n])) for n in o} for su, o in zip(setups, owns)),
+    }
+    steps = 0
+    for sigma in blurs:  # one compiled solve for every level
+        problems = tuple(dataclasses.replace(p, blur=jnp.float32(sigma)) for p in problems)
+        natural, result, level_steps = _solve_views(problems, u0)
+        u0 = {
+            "shared": {n: _unconstrained(n, v) for n, v in natural["shared"].items()},
+            "own": tuple({n: _unconstrained(n, v) for n, v in o.items()} for o in natural["own"]),
+        }
+        steps += int(level_steps)
+    flat = {(None, n): v for n, v in natural["shared"].items()}
+    for i, o in enumerate(natural["own"]):
+        flat.update({(i, n): v for n, v in o.items()})
+
+    def view_natural(nat, i):
+        return {**{n: nat[(None, n)] for n in shared}, **{n: nat[(i, n)] for n in owns[i]}}
+
+    def exact(ps, nat):
+        parts = [exact_residuals(p, sc, su.rotation0, view_natural(nat, i))
+                 for i, (p, sc, su) in enumerate(zip(ps, scenes, setups))]  # fmt: skip
+        return None if any(x is None for x in parts) else np.concatenate(parts)
+
+    def blurred(sigma):
+        return tuple(dataclasses.replace(p, blur=jnp.float32(sigma)) for p in problems)
+
+    free = [k for k in flat if k[1] in GEOMETRY_NAMES]
+    if exact_blurs:
+        terms = [problems[0].antialias] + [a for a in FALLBACK if a != problems[0].antialias]
+        flat, exact_steps = exact_lm(
+            lambda sigma, nat: exact(blurred(sigma), nat),
+            lambda sigma, term, nat: _views_jacobian(blurred(sigma), lambda i: view_natural(nat, i), free, term),
+            flat,
+            free,
+            terms,
+            exact_blurs,
+            max_steps,
+        )
+        steps += exact_steps
+    flat = {k: np.asarray(v) for k, v in flat.items()}
+    # the standard errors: the continuous image's Jacobian, the exact image's residuals, unblurred
+    sharp = blurred(0.0)
+    keys = list(flat)
+    jac = _views_jacobian(sharp, lambda i: view_natural(flat, i), keys)
+    r = exact(sharp, flat)
+    rss = float(r @ r)
+    n_obs = sum(int(su.colour_mask.sum()) * 3 + (int(su.colour_mask.size) if su.silhouette_weight > 0 else 0)
+                for su in setups)  # fmt: skip
+    rot = {None: setups[0].rotation0, **{i: su.rotation0 for i, su in enumerate(setups)}}
+    J = np.concatenate([jac[k] for k in keys], 1)
+    errors = standard_errors([(k[1], flat[k], rot[k[0]]) for k in keys], J, rss, n_obs)
+    stderr = [{} for _ in range(n_img + 1)]  # shared, then each image's
+    for (slot, _), (name, se) in zip(keys, errors):
+        stderr[0 if slot is None else slot + 1][name] = se
+    params = _reported(scenes[0], setups[0].rotation0, {k[1]: v for k, v in flat.items() if k[0] is None})
+    own_params = [_reported(sc, su.rotation0, {k[1]: v for k, v in flat.items() if k[0] == i})
+                  for i, (sc, su) in enumerate(zip(scenes, setups))]  # fmt: skip
+    initial = _reported(scenes[0], setups[0].rotation0, {n: setups[0].init[n] for n in shared})
+    own_initial = [_reported(sc, su.rotation0, {n: su.init[n] for n in o})
+                   for sc, su, o in zip(scenes, setups, owns)]  # fmt: skip
+    fitted = [fitted_scene(sc, {**params, **o}) for sc, o in zip(scenes, own_params)]
+    success = bool(result == optx.RESULTS.successful)
+    message = "" if success else str(optx.RESULTS[result])
+    mat_shared = tuple(n for n in shared if n not in GEOMETRY_NAMES)
+    mat_own = [tuple(n for n in o if n not in GEOMETRY_NAMES) for o in owns]
+    tfs = [su.target for su in setups]
+    colour_masks = [su.colour_mask > 0 for su in setups]
+    polished = []
+    if mat_shared:  # the material and light once more on the GL-exact shading, as `fit_geometry` does
+        polish = material_fit(fitted, tfs, fit=mat_shared + tuple(dict.fromkeys(n for o in mat_own for n in o)),
+                              solver=solver.optx, mask=colour_masks, max_steps=max_steps, shared=mat_shared,
+                              per_image=tuple(n for n in own if n not in GEOMETRY_NAMES),
+                              hold=[[n for n in h if n not in GEOMETRY_NAMES] for h in holds])  # fmt: skip
+        params.update(polish.params)
+        stderr[0].update(polish.stderr)
+        polished = [(v.params, v.stderr, v.scene) for v in polish.views]
+        steps += polish.steps
+        success, message = success and polish.success, message or polish.message
+    else:
+        for sc, tf, m, names in zip(fitted, tfs, colour_masks, mat_own):
+            if not names:
+                polished.append(({}, {}, sc))
+                continue
+            one = material_fit(sc, tf, fit=list(names), solver=solver.optx, mask=m, max_steps=max_steps)
+            polished.append((one.params, one.stderr, one.scene))
+            steps += one.steps
+            success, message = success and one.success, message or one.message
+    views = []
+    for i, ((p_own, se_own, sc), tf, m) in enumerate(zip(polished, tfs, colour_masks)):
+        own_params[i].update(p_own)
+        stderr[i + 1].update(se_own)
+        image = render(sc)
+        m3 = m[..., None]
+        loss = float(np.sum(((image - tf) * m3) ** 2) / max(int(m3.sum()) * 3, 1))
+        views.append(ViewResult(own_params[i], own_initial[i], stderr[i + 1], loss, 0, image, sc))
+    return FitResult(
+        params=params,
+        initial=initial,
+        stderr=stderr[0],
+        loss=sum(v.loss * int(m.sum()) for v, m in zip(views, colour_masks))
+        / max(sum(int(m.sum()) for m in colour_masks), 1),
+        steps=steps,
+        success=success,
+        message=message,
+        seconds=time.perf_counter() - t0,
+        image=views[0].image,
+        scene=views[0].scene,
+        views=views,
+    )
+
+
 __all__ = [
     "GEOMETRY",
     "GEOMETRY_NAMES",
@@ -672,6 +881,7 @@ __all__ = [
     "Setup",
     "expand",
     "fit_geometry",
+    "fit_views",
     "fitted_scene",
     "moves_geometry",
     "setup",
