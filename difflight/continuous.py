@@ -61,6 +61,20 @@ def visible_triangles(clip, faces, width: int, height: int):
     return jax.pure_callback(lambda c, f: _host(c, f, width, height), out, clip, faces, vmap_method="sequential")
 
 
+def visible_triangles_views(clips, faces, sizes):
+    """`visible_triangles` of several images in one host callback, one after another: ``clips``
+    and ``faces`` one per image, ``sizes`` their (width, height). Callbacks that run at once
+    would each wait for a thread of XLA's pool for their rasterization, and on a machine with
+    as many cores as images none would be left."""
+    clips = [jax.lax.stop_gradient(c) for c in clips]
+    out = tuple(jax.ShapeDtypeStruct((h, w), jnp.int32) for w, h in sizes)
+
+    def host(cs, fs):
+        return tuple(_host(c, f, w, h) for c, f, (w, h) in zip(cs, fs, sizes))
+
+    return jax.pure_callback(host, out, tuple(clips), tuple(faces), vmap_method="sequential")
+
+
 def edge_functions(clip, faces):
     """(F, 3, 3): row k of triangle f is ``c_k+1 x c_k+2`` for its clip-space corners ``c = (x, y,
     w)``, so that ``a_k = row_k . (X, Y, 1)`` at NDC point (X, Y) is the k-th unnormalized

@@ -27,7 +27,7 @@ import numpy as np
 import optimistix as optx
 
 from . import geometry as geo
-from .continuous import adjacency, continuous_image, visible_triangles
+from .continuous import adjacency, continuous_image, visible_triangles, visible_triangles_views
 from .errors import InputError
 from .fp32 import normalize
 from .image import read_png
@@ -127,11 +127,12 @@ def _geometry(problem: GeometryProblem, theta: dict):
     return clip, eye, nrm, view, offsets
 
 
-def images(problem: GeometryProblem, theta: dict):
-    """The continuous image at the natural values ``theta``: (colour (H, W, 3), alpha (H, W))."""
+def images(problem: GeometryProblem, theta: dict, ids=None):
+    """The continuous image at the natural values ``theta``: (colour (H, W, 3), alpha (H, W)).
+    ids: the visible triangles (`visible_triangles`), where already found."""
     clip, eye, nrm, view, _ = _geometry(problem, theta)
     w, h = problem.size
-    ids = visible_triangles(clip, problem.faces, w, h)
+    ids = visible_triangles(clip, problem.faces, w, h) if ids is None else ids
     params = {**problem.base, **{n: v for n, v in theta.items() if n not in GEOMETRY_NAMES}}
     return continuous_image(
         problem.config,
@@ -184,10 +185,11 @@ def image_residuals(problem: GeometryProblem, rgb, alpha):
     return jnp.concatenate([(wc * diff[..., :3]).reshape(-1), (ws * diff[..., 3]).reshape(-1)])
 
 
-def residuals(problem: GeometryProblem, theta: dict):
+def residuals(problem: GeometryProblem, theta: dict, ids=None):
     """Colour, silhouette and smoothness residuals of the continuous image, one vector; the
-    images blurred by ``problem.blur`` (a wide basin for the first levels of the solve)."""
-    r = image_residuals(problem, *images(problem, theta))
+    images blurred by ``problem.blur`` (a wide basin for the first levels of the solve). ids: as
+    `images`."""
+    r = image_residuals(problem, *images(problem, theta, ids))
     if "vertices" not in theta:
         return r
     return jnp.concatenate([r, (jnp.sqrt(problem.weights[2]) * (problem.laplacian @ theta["vertices"])).reshape(-1)])
@@ -260,7 +262,10 @@ def _solve_views(problems: tuple, u0: dict):
     each view's residuals those of its own problem at the shared values and its own."""
 
     def fn(u, _):
-        parts = [residuals(p, _natural_all(p.names, {**u["shared"], **own})) for p, own in zip(problems, u["own"])]
+        thetas = [_natural_all(p.names, {**u["shared"], **own}) for p, own in zip(problems, u["own"])]
+        clips = [_geometry(p, t)[0] for p, t in zip(problems, thetas)]
+        ids = visible_triangles_views(clips, [p.faces for p in problems], [p.size for p in problems])
+        parts = [residuals(p, t, i) for p, t, i in zip(problems, thetas, ids)]
         for part in (u["shared"], *u["own"]):
             parts += [(jnp.sum(part[n] * part[n]) - 1.0)[None] for n in part if BOUNDS.get(n) == "direction"]
         return jnp.concatenate(parts)

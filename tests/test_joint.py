@@ -143,12 +143,31 @@ def test_bad_splits_are_refused(kw, match):
         dl.fit(truth, [np.zeros((48, 48, 3), np.uint8)] * 2, fit=["color"], **kw)
 
 
-def test_a_joint_fit_refuses_geometry_and_a_mismatch_of_targets():
+def test_a_joint_fit_refuses_a_mismatch_of_targets_and_of_shared_starts():
     truth = sphere_views()
-    with pytest.raises(dl.InputError, match="expected no geometry, got pose"):
-        dl.fit(truth, [np.zeros((48, 48, 3), np.uint8)] * 2, fit=["color", "pose"])
     with pytest.raises(dl.InputError, match=r"target: expected one per scene \(2\), got 1"):
         dl.fit(truth, [np.zeros((48, 48, 3), np.uint8)], fit=["color"])
+    moved = [truth[0], dataclasses.replace(truth[1], translate=(0.1, 0.0, 0.0))]
+    with pytest.raises(dl.InputError, match=r"^shared: translate starts at another value in image 2 .* per image$"):
+        dl.fit(moved, [np.zeros((48, 48, 3), np.uint8)] * 2, fit=["color", "pose"])
+    with pytest.raises(dl.InputError, match=r"^fit: vertices: expected a fit of one image, got a joint fit of 2$"):
+        dl.fit(truth, [np.zeros((48, 48, 3), np.uint8)] * 2, fit=["color", "vertices"])
+
+
+def test_a_pose_per_image_with_a_shared_material():
+    """Two images of the sphere, each moved its own way: each translation is its own, the
+    colour theirs together."""
+    base = dataclasses.replace(sphere_views()[0], size=(32, 32))
+    truth = [dataclasses.replace(base, translate=t) for t in ((0.1, 0.0, 0.0), (0.0, -0.1, 0.1))]
+    targets = [dl.render_unorm8(t) for t in truth]
+    starts = [dataclasses.replace(t, translate=(0.0, 0.0, 0.0)).with_overrides(color=(0.5, 0.5, 0.5)) for t in truth]
+    res = dl.fit(starts, targets, fit=["translate", "color"], per_image=["translate"])
+    assert set(res.params) == {"color"} and [set(v.params) for v in res.views] == [{"translate"}] * 2
+    for v, t in zip(res.views, truth):
+        np.testing.assert_allclose(v.params["translate"], t.translate, atol=2e-3)
+        assert v.scene.translate == pytest.approx(tuple(v.params["translate"]))
+        np.testing.assert_array_equal(v.image, dl.render(v.scene))
+    np.testing.assert_allclose(res.params["color"], base.material.color, atol=2 / 255)
 
 
 # --- the capture file ---------------------------------------------------------------------------
@@ -269,6 +288,53 @@ def test_save_capture_round_trips_views_that_share_little(capture_dir, tmp_path)
     with pytest.raises(dl.InputError, match=r"expected one scene per view \(2\), got 1"):
         dl.save_capture(cap, [a], folder / "other.toml")
     assert sorted(os.listdir(folder)) == ["saved.toml"]
+
+
+POSE_CAMERAS = (("front.png", (0.0, 1.0, 4.0)), ("right.png", (3.0, 1.5, 2.0)), ("left.png", (-3.0, 0.5, 2.5)))
+POSE_CAPTURE = """
+size = [64, 64]
+[mesh]
+builtin = "teapot"
+rotate_deg = [5.0, 28.0, -4.0]
+translate = [0.05, -0.04, 0.03]
+[material]
+model = "phong"
+color = [0.5, 0.5, 0.5]
+shininess = 20.0
+""" + "".join(f'\n[[view]]\ntarget = "{name}"\n[view.camera]\neye = {list(eye)}\n' for name, eye in POSE_CAMERAS)
+
+
+def test_fit_capture_shares_a_pose_between_three_cameras(capsys, tmp_path, gl):
+    """The teapot seen by three cameras, drawn by the GL driver: one pose and one colour for all,
+    from 10 degrees and 0.07 off, and the fitted capture's views are the driver's images."""
+    from difflight import geometry as geo
+
+    (tmp_path / "capture.toml").write_text(POSE_CAPTURE)
+    mat = dl.Material(model="phong", color=(0.7, 0.4, 0.2), shininess=20.0)
+    for name, eye in POSE_CAMERAS:
+        truth = dl.Scene(mesh=dl.builtin("teapot"), size=(64, 64), camera=dl.Camera(eye=eye), material=mat,
+                         rotate_deg=(0.0, 20.0, 0.0))  # fmt: skip
+        dl.write_png(tmp_path / name, gl.render(truth))
+    out = tmp_path / "out"
+    out.mkdir()
+    rc, _, err = run(
+        capsys, "fit", "--capture", tmp_path / "capture.toml", "--fit", "pose,color", "--json", out / "fit.json",
+        "--save-scene", out / "fitted.toml", "-o", out / "fitted.png",
+    )  # fmt: skip
+    assert rc == 0, err
+    doc = json.loads((out / "fit.json").read_text())
+    assert set(doc["params"]) == {"translate", "rotate_deg", "scale", "color"}
+    assert [v["params"] for v in doc["views"]] == [{}] * 3  # nothing of its own: the cameras are known
+    r = geo.euler_matrix(doc["params"]["rotate_deg"]).T @ geo.euler_matrix((0.0, 20.0, 0.0))
+    assert np.degrees(np.arccos(np.clip((np.trace(r) - 1) / 2, -1, 1))) < 0.3
+    np.testing.assert_allclose(doc["params"]["translate"], 0.0, atol=0.005)
+    assert doc["params"]["scale"] == pytest.approx(1.0, rel=0.002)
+    np.testing.assert_allclose(doc["params"]["color"], mat.color, atol=2 / 255)
+    assert all(np.isfinite(doc["stderr"]["rotate_deg"]))
+    fitted = capture.load_capture(out / "fitted.toml")
+    for i, scene in enumerate(fitted.scenes, start=1):
+        assert scene.rotate_deg == pytest.approx(tuple(doc["params"]["rotate_deg"]), rel=1e-6)
+        np.testing.assert_array_equal(dl.read_png(out / f"fitted-{i}.png"), gl.render(scene))
 
 
 @pytest.mark.parametrize(
