@@ -641,8 +641,11 @@ def fit(
     loss: ``"l2"`` (least squares), ``"huber"`` or ``"cauchy"`` (robust: a residual far beyond
         ``loss_scale`` pulls less, `robust`); loss_scale: their scale in colour units ([0, 1]).
     shared, per_image: of a joint fit, which fitted names take one value for all images and
-        which one per image; by default the light's per image (``light_direction``,
-        ``light_position``, ``light_intensity``) and the rest shared. hold: of a joint fit,
+        which one per image; by default the light's (``light_direction``, ``light_position``,
+        ``light_intensity``) and the camera's (``camera_eye``, ``camera_target``, ``fovy``) per
+        image and the rest (the material, the pose) shared. A joint fit that moves geometry
+        (`difflight.geometry_fit.fit_views`) needs a shared geometry value to start equal in
+        every image. hold: of a joint fit,
         None or one list per image of ``per_image`` names that image keeps at its scene's value
         (a light whose intensity is known, say).
 
