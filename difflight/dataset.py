@@ -35,7 +35,7 @@ from jax.sharding import SingleDeviceSharding
 from .errors import InputError
 from .fitting import Problem, _solve, solver_of
 from .image import read_png
-from .parameters import BY_NAME, DEFAULT_FIT, PARAM_NAMES, check_fit_names, with_defaults
+from .parameters import DEFAULT_FIT, PARAM_NAMES, check_fit_names, start_values, with_defaults
 from .pipeline import fixed_ahead, geometry_key, params_for
 from .reflect import ANY_LIGHT, ANY_MODEL, LIGHT_KINDS, MODELS
 from .scene import ShadingConfig, load_scene
@@ -72,9 +72,8 @@ def _solved_names(samples) -> tuple:
 def _base(start, names) -> dict:
     """The parameters a shading of any model and light kind reads, at the scene's values, with
     the indices that choose its model and light (`difflight.reflect.by_index`, `ANY_LIGHT`)."""
-    lights = {n: BY_NAME[n].value(start) for n in ("light_direction", "light_position")}
     return {
-        **lights,
+        **start_values(start, ("light_direction", "light_position")),
         **params_for(start, names),
         "model_index": np.int32(MODELS.index(start.material.model)),
         "light_index": np.int32(LIGHT_KINDS.index(start.light.kind)),

@@ -832,14 +832,15 @@ def fit_views(scenes, targets, shared, own, solver, *, masks=None, holds=None, m
     success = bool(result == optx.RESULTS.successful)
     message = "" if success else str(optx.RESULTS[result])
     mat_shared = tuple(n for n in shared if n not in GEOMETRY_NAMES)
+    mat_per = tuple(n for n in own if n not in GEOMETRY_NAMES)  # held ones included: `hold` keeps them
     mat_own = [tuple(n for n in o if n not in GEOMETRY_NAMES) for o in owns]
     tfs = [su.target for su in setups]
     colour_masks = [su.colour_mask > 0 for su in setups]
     polished = []
     if mat_shared:  # the material and light once more on the GL-exact shading, as `fit_geometry` does
-        polish = material_fit(fitted, tfs, fit=mat_shared + tuple(dict.fromkeys(n for o in mat_own for n in o)),
+        polish = material_fit(fitted, tfs, fit=mat_shared + mat_per,
                               solver=solver.optx, mask=colour_masks, max_steps=max_steps, shared=mat_shared,
-                              per_image=tuple(n for n in own if n not in GEOMETRY_NAMES),
+                              per_image=mat_per,
                               hold=[[n for n in h if n not in GEOMETRY_NAMES] for h in holds])  # fmt: skip
         params.update(polish.params)
         stderr[0].update(polish.stderr)
