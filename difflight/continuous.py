@@ -45,7 +45,7 @@ def _host(clip, faces, width, height):
     ahead = (c[..., 2] > 0).all(axis=1)
     # the triangles that face away drawn as points (same shapes: nothing to compile again)
     shown = np.where((facing | ~ahead)[:, None], faces, faces[:, :1])
-    return np.asarray(raster.rasterize(clip, shown, int(width), int(height)).tri)
+    return np.asarray(raster.rasterize(clip, shown, int(width), int(height), any_pose=True).tri)
 
 
 def visible_triangles(clip, faces, width: int, height: int):

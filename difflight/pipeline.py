@@ -76,13 +76,14 @@ class Fixed(NamedTuple):
     background: jax.Array  # (3,) the clear colour
 
 
-def rasterize_scene(scene: Scene, once: bool = False) -> fragments.Fragments:
+def rasterize_scene(scene: Scene, once: bool = False, any_pose: bool = False) -> fragments.Fragments:
     """Clip and rasterize the `Scene` ``scene``'s mesh: `Fragments` in GL row order (bottom row
-    first). once: a rasterization made once for many shadings (a fit, a `renderer`):
-    fewer kernels to compile, the same fragments (`raster.rasterize`)."""
+    first). once: a rasterization made once for many shadings (a fit, a `renderer`); any_pose:
+    one of many poses (a fit that moves geometry): fewer kernels to compile, the same fragments
+    (`raster.rasterize`)."""
     m, d = scene.mesh.device, scene.device
     clip = clipping.clip_positions(m["vertices"], d["mv"], d["projection"])
-    return raster.rasterize(clip, m["faces"], scene.width, scene.height, once=once)
+    return raster.rasterize(clip, m["faces"], scene.width, scene.height, once=once, any_pose=any_pose)
 
 
 @jit(static_argnames=("interp",), quick=True)  # once per scene
@@ -96,7 +97,7 @@ def _surface_inputs(
     """Rasterize (unless ``frags`` is given; ``once``: see `raster.rasterize`) and list the
     fragments (``any_pose``: see `interpolate.fragment_list`): `interpolate.surface`'s arguments
     after ``interp``."""
-    frags = rasterize_scene(scene, once=once) if frags is None else frags
+    frags = rasterize_scene(scene, once=once, any_pose=any_pose) if frags is None else frags
     fl = interp_mod.fragment_list(frags, scene.mesh.faces, len(scene.mesh.vertices), any_pose)
     if fl.pix[0] == scene.width * scene.height:
         warnings.warn(

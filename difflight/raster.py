@@ -28,13 +28,15 @@ from .triangles import prepare_corners, setup_prims
 from .xla import ahead
 
 
-def rasterize(clip, faces, width: int, height: int, once: bool = False) -> Fragments:
+def rasterize(clip, faces, width: int, height: int, once: bool = False, any_pose: bool = False) -> Fragments:
     """Rasterize triangles given in clip space.
 
     clip: (V, 4) float32 clip-space positions. faces: (F, 3) int32. width, height: viewport.
     once: the rasterization is made once (for a fit or a `renderer`), not again and again:
     fewer depth-test kernels to compile, a little more padding (`schedule.AREAS_ONCE`); the
-    same fragments.
+    same fragments. any_pose: rasterized again at every pose of a fit that moves geometry: the
+    classes of ``once``, and the band and job counts padded to powers of two, so that the poses
+    of a fit share few compiled depth tests; the same fragments.
     Returns `Fragments` with rows in GL order (row 0 = bottom). Raises `InputError` up front if
     the job would not fit in the memory available (`check_memory`).
     """
@@ -66,10 +68,11 @@ def rasterize(clip, faces, width: int, height: int, once: bool = False) -> Fragm
             cl_mask = np.where(padded >= 0, tri_mask[np.maximum(padded, 0)], 0).astype(np.int32)
             recipe, prims, order = set_up(~culled & ~needs, padded, cl_mask)
         buf = empty_buffer(width * height)  # cleared while the host lists the bands
-        band_prim, band_first = band_list(np.asarray(prims.nbands))
+        once = once or any_pose
+        band_prim, band_first = band_list(np.asarray(prims.nbands), pow2=any_pose)
         packed, row0 = band_spans(prims.snapped, prims.bbox, band_prim, band_first)
         bands = (*unpack_spans(packed), row0, band_prim)
-        for area, grid, starts in job_grids(band_counts(packed), once):
+        for area, grid, starts in job_grids(band_counts(packed), once, pow2=any_pose):
             buf = cover_bands(buf, bands, prims.zplane, order, grid, starts, area=area, width=width, hold=not once)
         tri, mask, prim = resolve_depth(buf, clip_slot, width=width, height=height, ntri=ntri)
         # the clipped slots' triangles by device_put, not jnp.asarray, which compiles a program

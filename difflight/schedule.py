@@ -68,9 +68,10 @@ _TABLES = {False: (AREAS, _CLASS), True: (AREAS_ONCE, _CLASS_ONCE)}  # by `raste
 _PAD_K0 = np.float32(1 << 24)  # a padding job's first sample: beyond every band's count
 
 
-def band_list(nbands: np.ndarray):
+def band_list(nbands: np.ndarray, pow2: bool = False):
     """(prim (Nb,), first row offset (Nb,)) int32 for every band of every primitive, padded
-    with prim -1 (`fragments.band_spans` gives padding no samples, so no jobs).
+    with prim -1 (`fragments.band_spans` gives padding no samples, so no jobs); ``pow2``: to a
+    power of two (fewer shapes over a fit's poses).
 
     Band k of every primitive that has one, for k = 0, 1, ...: each pass keeps the primitives
     with more bands, so the work is the number of bands (np.repeat costs several times more).
@@ -84,7 +85,7 @@ def band_list(nbands: np.ndarray):
         k += 1
         live = live[nbands[live] > k]
     prim, first = (np.concatenate(v) if v else np.zeros(0, np.int32) for v in (prims, firsts))
-    n = shape_count(len(prim), 16)
+    n = pow2_at_least(max(len(prim), 16)) if pow2 else shape_count(len(prim), 16)
     return pad_ids(prim, n), np.pad(first, (0, n - len(prim))).astype(np.int32)
 
 
@@ -122,14 +123,15 @@ def _jobs(count: np.ndarray, once: bool = False):
     ]
 
 
-def job_grids(count: np.ndarray, once: bool = False):
+def job_grids(count: np.ndarray, once: bool = False, pow2: bool = False):
     """Yield (area, band ids (nchunks, n) int32, first samples (nchunks, n) float32) per group
     of `_jobs` of the bands' sample counts ``count`` (`fragments.band_counts`), as
     `fragments.cover_bands` takes them: steps of at most `_CHUNK` samples, padded
-    with band -1 from sample `_PAD_K0` (no samples)."""
+    with band -1 from sample `_PAD_K0` (no samples); ``pow2``: both counts powers of two."""
     for area, ids, k0 in _jobs(count, once):
-        nchunks = -(-len(ids) * area // _CHUNK)  # steps of at most _CHUNK samples
-        n = shape_count(-(-len(ids) // nchunks))
+        jobs = pow2_at_least(len(ids)) if pow2 else len(ids)
+        nchunks = -(-jobs * area // _CHUNK)  # steps of at most _CHUNK samples
+        n = pow2_at_least(-(-jobs // nchunks)) if pow2 else shape_count(-(-jobs // nchunks))
         grid = pad_ids(ids, n * nchunks).reshape(nchunks, n)
         starts = np.full(n * nchunks, _PAD_K0, np.float32)
         starts[: len(ids)] = k0

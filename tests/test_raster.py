@@ -931,7 +931,8 @@ def test_nothing_to_clip_gives_the_clippers_empty_outputs():
 @pytest.mark.parametrize("mesh,size", [("sphere", (96, 80)), ("torus", (200, 150)), ("teapot", (64, 64))])
 def test_rasterization_made_once_gives_the_same_fragments(mesh, size):
     """``once=True`` (three job classes, for fits and renderers) groups the depth test's jobs
-    differently from the renders' eleven classes, and gives the same fragments: the same
+    differently from the renders' eleven classes, and ``any_pose=True`` (a fit that moves
+    geometry) pads their counts to powers of two; both give the same fragments: the same
     winners, coverage, primitives, depth and barycentrics."""
     import difflight as dl
     from difflight import clipping, pipeline, raster
@@ -942,8 +943,10 @@ def test_rasterization_made_once_gives_the_same_fragments(mesh, size):
     m, d = scene.mesh.device, scene.device
     clip = clipping.clip_positions(m["vertices"], d["mv"], d["projection"])
     a, b = (raster.rasterize(clip, m["faces"], *size, once=once) for once in (False, True))
-    for name in ("tri", "mask", "prim", "depth", "bary"):
-        np.testing.assert_array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)), err_msg=name)
+    c = raster.rasterize(clip, m["faces"], *size, any_pose=True)
+    for other in (b, c):
+        for name in ("tri", "mask", "prim", "depth", "bary"):
+            np.testing.assert_array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(other, name)), err_msg=name)
     assert np.asarray(a.mask).mean() > 0.1
     np.testing.assert_array_equal(np.asarray(pipeline.rasterize_scene(scene, once=True).tri), np.asarray(a.tri))
 
