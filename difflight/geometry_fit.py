@@ -242,18 +242,87 @@ def _natural_all(names, u):
     return {n: _natural(n, u[n]) for n in names}
 
 
+def _pinned(problem: GeometryProblem, u: dict):
+    """The continuous solve's residuals at the unconstrained values ``u``: `residuals` at their
+    natural values, then ``|u|^2 - 1`` for each direction, which keeps its length."""
+    r = residuals(problem, _natural_all(problem.names, u))
+    pins = [(jnp.sum(u[n] * u[n]) - 1.0)[None] for n in problem.names if BOUNDS.get(n) == "direction"]
+    return jnp.concatenate([r, *pins]) if pins else r
+
+
 @eqx.filter_jit
 def _solve(problem: GeometryProblem, u0: dict):
-    """One solve: the natural values, optimistix's result and the steps."""
+    """One solve by the problem's optimistix solver: the natural values, optimistix's result and
+    the steps."""
+    sol = optx.least_squares(
+        lambda u, _: _pinned(problem, u), problem.solver.optx, u0, max_steps=problem.max_steps, throw=False
+    )
+    return _natural_all(problem.names, sol.value), sol.result, sol.stats["num_steps"]
+
+
+_trial_residuals = eqx.filter_jit(residuals)  # a trial step's residuals, without their Jacobian
+
+
+def _dnatural(name: str, u, nat) -> np.ndarray:
+    """(size, size) float64: how the natural value ``nat`` of ``name`` moves with its solved
+    value ``u`` (`_natural`'s derivative), to carry a Jacobian in natural values to ``u``."""
+    u, x = np.asarray(u, np.float64).reshape(-1), np.asarray(nat, np.float64).reshape(-1)
+    kind = "free" if name in _FREE else "positive" if name == "scale" else "fovy" if name == "fovy" else BOUNDS[name]
+    if kind == "positive":
+        return np.diag(x)
+    if kind == "fovy":
+        return np.diag(x * (1.0 - x / _FOVY_MAX))
+    if kind == "unit":
+        return np.diag(x * (1.0 - x))
+    if kind == "direction" and u @ u > 0:
+        return (np.eye(len(x)) - np.outer(x, x)) / math.sqrt(u @ u)
+    return np.eye(len(x))
+
+
+def solve_continuous(problem: GeometryProblem, u0: dict, blurs):
+    """The continuous levels by Levenberg-Marquardt on the host (`exact_lm`) over the
+    unconstrained values, for the solver's tolerances (optimistix's Cauchy test of the step and
+    the residuals' change): each step one Jacobian, by the program `refine_exact` and the
+    standard errors use (`_jacobian`), each trial one residual (`_trial_residuals`). Returns
+    (natural values, steps, whether the steps ran out)."""
     names = problem.names
+    dirs = [n for n in names if BOUNDS.get(n) == "direction"]
+    rtol, atol = float(problem.solver.optx.rtol), float(problem.solver.optx.atol)
 
-    def fn(u, _):
-        r = residuals(problem, _natural_all(names, u))
-        pins = [(jnp.sum(u[n] * u[n]) - 1.0)[None] for n in names if BOUNDS.get(n) == "direction"]
-        return jnp.concatenate([r, *pins]) if pins else r
+    def pins(u):
+        return np.array([float(np.sum(np.square(np.asarray(u[n], np.float64)))) - 1.0 for n in dirs])
 
-    sol = optx.least_squares(fn, problem.solver.optx, u0, max_steps=problem.max_steps, throw=False)
-    return _natural_all(names, sol.value), sol.result, sol.stats["num_steps"]
+    def residual_of(sigma, u):
+        p = dataclasses.replace(problem, blur=jnp.float32(sigma))
+        r = np.concatenate([np.asarray(_trial_residuals(p, _natural_all(names, u)), np.float64), pins(u)])
+        return r if np.isfinite(r).all() else None
+
+    def jacobian_of(sigma, term, u):
+        nat = _natural_all(names, u)
+        jac = _jacobian(dataclasses.replace(problem, blur=jnp.float32(sigma), antialias=term), nat)[1]
+        out = {}
+        for n in names:
+            j = np.asarray(jac[n], np.float64) @ _dnatural(n, u[n], nat[n])
+            rows = np.zeros((len(dirs), j.shape[1]))
+            if n in dirs:
+                rows[dirs.index(n)] = 2.0 * np.asarray(u[n], np.float64).reshape(-1)
+            out[n] = np.concatenate([j, rows])
+        return out
+
+    def done(u, v, r, rv):
+        dy = max(float(np.max(np.abs(np.asarray(v[n], np.float64) - np.asarray(u[n], np.float64))
+                            / (atol + rtol * np.abs(np.asarray(v[n], np.float64))))) for n in names)  # fmt: skip
+        return dy < 1 and float(np.max(np.abs(rv - r) / (atol + rtol * np.abs(r)))) < 1
+
+    u, steps = exact_lm(residual_of, jacobian_of, u0, names, [problem.antialias], blurs, problem.max_steps, done=done)
+    return _natural_all(names, u), steps, steps >= problem.max_steps
+
+
+def host_solves(problem: GeometryProblem) -> bool:
+    """Whether the continuous levels run on the host (`solve_continuous`): for Levenberg-
+    Marquardt, the default, except in a vertex fit (normal equations 3 V wide), which stays
+    with optimistix's, as other solvers do."""
+    return isinstance(problem.solver.optx, optx.LevenbergMarquardt) and "vertices" not in problem.names
 
 
 @eqx.filter_jit
@@ -322,14 +391,16 @@ def refine_exact(problem: GeometryProblem, scene: Scene, rotation0, natural: dic
     return exact_lm(residual_of, jacobian_of, natural, free, terms, blurs, max_steps, on_step)
 
 
-def exact_lm(residual_of, jacobian_of, natural: dict, free, terms, blurs, max_steps: int, on_step=None):
+def exact_lm(residual_of, jacobian_of, natural: dict, free, terms, blurs, max_steps: int, on_step=None, done=None):
     """Levenberg-Marquardt on the host, over the entries ``free`` of ``natural`` (a dict of
     arrays), at each residual blur of ``blurs``: a step is taken where the residual's loss goes
     down. residual_of(sigma, natural): float64 (n,), or None outside the domain;
     jacobian_of(sigma, term, natural): {key: (n, size)} for each key of ``free``, with the
     visibility term ``term``. Where no damping of a step along the first of ``terms`` lowers the
     loss, the next is tried (`FALLBACK`), and kept while it leads down; a level ends when none
-    does. Returns (natural, steps: the Jacobians computed)."""
+    does, or where ``done(natural, new natural, residual, new residual)`` says so after a step
+    (by default: where it lowered the loss by at most 1e-7 of it). Returns (natural, steps:
+    the Jacobians computed)."""
     natural = {n: jnp.asarray(v) for n, v in natural.items()}
     sizes = np.cumsum([0] + [int(np.size(natural[n])) for n in free])  # each entry's slice of a step
     steps = 0
@@ -353,7 +424,8 @@ def exact_lm(residual_of, jacobian_of, natural: dict, free, terms, blurs, max_st
                 rc = residual_of(sigma, cand)
                 fc = float(rc @ rc) if rc is not None else math.inf
                 if fc < f:
-                    taken, small = True, f - fc <= 1e-7 * f
+                    taken = True
+                    small = f - fc <= 1e-7 * f if done is None else done(natural, cand, r, rc)
                     natural, r, f, lam = cand, rc, fc, max(lam / 3.0, 1e-7)
                     failed.clear()
                     if on_step is not None:
@@ -662,12 +734,16 @@ def fit_geometry(scene: Scene, target, names, solver, *, blurs=BLURS, exact_blur
     max_steps = problem.max_steps
     w, h = scene.size
     u0 = {n: _unconstrained(n, jnp.asarray(v)) for n, v in init.items()}
-    steps = 0
-    for sigma in blurs:  # one compiled solve for every level
-        problem = dataclasses.replace(problem, blur=jnp.float32(sigma))
-        natural, result, level_steps = _solve(problem, u0)
-        u0 = {n: _unconstrained(n, v) for n, v in natural.items()}
-        steps += int(level_steps)
+    steps, result = 0, optx.RESULTS.successful
+    if host_solves(problem):
+        natural, steps, ran_out = solve_continuous(problem, u0, blurs)
+        result = optx.RESULTS.nonlinear_max_steps_reached if ran_out else result
+    else:
+        for sigma in blurs:  # one compiled solve for every level
+            problem = dataclasses.replace(problem, blur=jnp.float32(sigma))
+            natural, result, level_steps = _solve(problem, u0)
+            u0 = {n: _unconstrained(n, v) for n, v in natural.items()}
+            steps += int(level_steps)
     if exact_blurs and "vertices" not in problem.names:
         natural, exact_steps = refine_exact(problem, scene, rotation0, natural, exact_blurs, max_steps, on_step)
         steps += exact_steps
