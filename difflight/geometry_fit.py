@@ -279,12 +279,13 @@ def _dnatural(name: str, u, nat) -> np.ndarray:
     return np.eye(len(x))
 
 
-def solve_continuous(problem: GeometryProblem, u0: dict, blurs):
+def solve_continuous(problem: GeometryProblem, u0: dict, blurs, on_step=None):
     """The continuous levels by Levenberg-Marquardt on the host (`exact_lm`) over the
     unconstrained values, for the solver's tolerances (optimistix's Cauchy test of the step and
     the residuals' change): each step one Jacobian, by the program `refine_exact` and the
-    standard errors use (`_jacobian`), each trial one residual (`_trial_residuals`). Returns
-    (natural values, steps, whether the steps ran out)."""
+    standard errors use (`_jacobian`), each trial one residual (`_trial_residuals`).
+    on_step(level, natural): called after each step taken, with level ("continuous", blur).
+    Returns (natural values, steps, whether the steps ran out)."""
     names = problem.names
     dirs = [n for n in names if BOUNDS.get(n) == "direction"]
     rtol, atol = float(problem.solver.optx.rtol), float(problem.solver.optx.atol)
@@ -314,7 +315,9 @@ def solve_continuous(problem: GeometryProblem, u0: dict, blurs):
                             / (atol + rtol * np.abs(np.asarray(v[n], np.float64))))) for n in names)  # fmt: skip
         return dy < 1 and float(np.max(np.abs(rv - r) / (atol + rtol * np.abs(r)))) < 1
 
-    u, steps = exact_lm(residual_of, jacobian_of, u0, names, [problem.antialias], blurs, problem.max_steps, done=done)
+    report = None if on_step is None else lambda s, u: on_step(("continuous", s), _natural_all(names, u))
+    terms = [problem.antialias]
+    u, steps = exact_lm(residual_of, jacobian_of, u0, names, terms, blurs, problem.max_steps, report, done)
     return _natural_all(names, u), steps, steps >= problem.max_steps
 
 
@@ -377,8 +380,9 @@ def refine_exact(problem: GeometryProblem, scene: Scene, rotation0, natural: dic
     """Levenberg-Marquardt on the GL-exact image's residuals (`exact_residuals`) with the
     continuous image's Jacobian, over the geometry names other than vertices, at each residual
     blur of ``blurs`` (`exact_lm`). At the pose that drew a GL target the residual is zero, so
-    the continuous image's own errors do not move the optimum. on_step: called with the natural
-    values after each step taken. Returns (natural, steps: the Jacobians computed)."""
+    the continuous image's own errors do not move the optimum. on_step(level, natural): called
+    after each step taken, with level ("exact", blur). Returns (natural, steps: the Jacobians
+    computed)."""
     free = [n for n in problem.names if n in GEOMETRY_NAMES and n != "vertices"]
 
     def residual_of(sigma, nat):
@@ -388,7 +392,8 @@ def refine_exact(problem: GeometryProblem, scene: Scene, rotation0, natural: dic
         return _jacobian(dataclasses.replace(problem, blur=jnp.float32(sigma), antialias=term), nat)[1]
 
     terms = [problem.antialias] + [a for a in FALLBACK if a != problem.antialias]
-    return exact_lm(residual_of, jacobian_of, natural, free, terms, blurs, max_steps, on_step)
+    report = None if on_step is None else lambda sigma, nat: on_step(("exact", sigma), nat)
+    return exact_lm(residual_of, jacobian_of, natural, free, terms, blurs, max_steps, report)
 
 
 def exact_lm(residual_of, jacobian_of, natural: dict, free, terms, blurs, max_steps: int, on_step=None, done=None):
@@ -399,8 +404,8 @@ def exact_lm(residual_of, jacobian_of, natural: dict, free, terms, blurs, max_st
     visibility term ``term``. Where no damping of a step along the first of ``terms`` lowers the
     loss, the next is tried (`FALLBACK`), and kept while it leads down; a level ends when none
     does, or where ``done(natural, new natural, residual, new residual)`` says so after a step
-    (by default: where it lowered the loss by at most 1e-7 of it). Returns (natural, steps:
-    the Jacobians computed)."""
+    (by default: where it lowered the loss by at most 1e-7 of it). on_step(sigma, natural):
+    called after each step taken. Returns (natural, steps: the Jacobians computed)."""
     natural = {n: jnp.asarray(v) for n, v in natural.items()}
     sizes = np.cumsum([0] + [int(np.size(natural[n])) for n in free])  # each entry's slice of a step
     steps = 0
@@ -429,7 +434,7 @@ def exact_lm(residual_of, jacobian_of, natural: dict, free, terms, blurs, max_st
                     natural, r, f, lam = cand, rc, fc, max(lam / 3.0, 1e-7)
                     failed.clear()
                     if on_step is not None:
-                        on_step(natural)
+                        on_step(sigma, natural)
                 else:
                     lam *= 4.0
             if not taken:  # this Jacobian points nowhere down: the other visibility term's, once
@@ -721,7 +726,8 @@ def fit_geometry(scene: Scene, target, names, solver, *, blurs=BLURS, exact_blur
     for a fit from a silhouette alone). smoothness: the weight
     of the Laplacian term of a vertex fit. blurs: the continuous solve's levels, the residual's
     Gaussian blur in pixels at each (`BLURS`); exact_blurs: `refine_exact`'s levels after it
-    (`EXACT_BLURS`; not for a vertex fit; () leaves it out); on_step: `refine_exact`'s.
+    (`EXACT_BLURS`; not for a vertex fit; () leaves it out); on_step(level, natural): called
+    after each step of `solve_continuous` and `refine_exact`, with their levels.
     """
     from .fitting import FitResult
     from .fitting import fit as material_fit
@@ -736,7 +742,7 @@ def fit_geometry(scene: Scene, target, names, solver, *, blurs=BLURS, exact_blur
     u0 = {n: _unconstrained(n, jnp.asarray(v)) for n, v in init.items()}
     steps, result = 0, optx.RESULTS.successful
     if host_solves(problem):
-        natural, steps, ran_out = solve_continuous(problem, u0, blurs)
+        natural, steps, ran_out = solve_continuous(problem, u0, blurs, on_step)
         result = optx.RESULTS.nonlinear_max_steps_reached if ran_out else result
     else:
         for sigma in blurs:  # one compiled solve for every level

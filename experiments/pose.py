@@ -132,36 +132,23 @@ def _floats(text: str) -> list[float]:
 
 
 def pose_history(scene: dl.Scene, target, fit, truth: dl.Scene):
-    """One fit with a verbose LM solver: the result and the rotation error (degrees) after each
-    solver step, over the continuous blur levels and then the exact refinement
-    (`difflight.geometry_fit.refine_exact`), with the step where each level starts."""
-    import jax
-    import optimistix as optx
-
+    """One fit (`difflight.fit`'s solver): the result and the rotation error (degrees) at the
+    start and after each solver step, over the continuous blur levels and then the exact
+    refinement (`difflight.geometry_fit.refine_exact`), with the step where each level starts."""
     from difflight.fitting import solver_of
     from difflight.geometry_fit import fit_geometry
 
     rows: list = []
-
-    def record(step, w):
-        rows.append((int(step), np.asarray(w, np.float64)))
-
-    def verbose(**kw):
-        jax.debug.callback(record, kw["num_steps"][1], kw["y_last_accepted_step"][1]["rotate"], ordered=True)
-
-    exact: list = []
-    solver = solver_of(optx.LevenbergMarquardt(rtol=1e-4, atol=1e-6, verbose=verbose), 1e-4, 1e-6)
-    res = fit_geometry(scene, target, fit, solver, on_step=lambda nat: exact.append(np.asarray(nat["rotate"])))
+    res = fit_geometry(
+        scene, target, fit, solver_of("lm"), on_step=lambda level, nat: rows.append((level, np.asarray(nat["rotate"])))
+    )
     r0, r_true = geo.euler_matrix(scene.rotate_deg), geo.euler_matrix(truth.rotate_deg)
-    errs, level_starts, last = [], [], None
-    for step, w in rows:
-        if last is None or step <= last:  # each level's solve counts from 0
-            level_starts.append(len(errs))
-        last = step
+    errs, level_starts, last = [geo.rotation_angle_deg(r0, r_true)], [], None
+    for level, w in rows:
+        if level != last:
+            level_starts.append(len(errs) - 1)
+        last = level
         errs.append(geo.rotation_angle_deg(_rotation(w, r0), r_true))
-    level_starts.append(len(errs))
-    errs += [geo.rotation_angle_deg(_rotation(w, r0), r_true) for w in exact]
-    errs.append(errors(res, truth)["rot"])
     return res, errs, level_starts
 
 
@@ -195,7 +182,7 @@ def figure(path: str, mesh_name: str, size: int, angle: float, shift: float, fit
     ax.semilogy(np.arange(len(errs)), np.maximum(errs, 1e-4), lw=1.2)
     for s in level_starts[1:]:
         ax.axvline(s, color="0.7", lw=0.8, ls="--")
-    ax.set_xlabel("solver step (dashed: next blur level; last: exact refinement)", fontsize=8)
+    ax.set_xlabel("solver step (dashed: next level: blurred, then exact image)", fontsize=8)
     ax.set_ylabel("rotation error (deg)", fontsize=8)
     ax.tick_params(labelsize=7)
     ax.set_title(f"{mesh_name} {size}x{size}: {errs[0]:.1f} -> {errs[-1]:.3f} deg", fontsize=9)

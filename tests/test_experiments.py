@@ -46,3 +46,17 @@ def test_pose_quick_runs(gl, tmp_path, capsys):
     rows = json.loads(out.read_text())["rows"]
     assert len(rows) == 2 and all(len(r["runs"]) == 3 for r in rows)
     assert all("axis" in run for r in rows for run in r["runs"])
+
+
+def test_pose_history_runs_from_the_start_angle_to_the_fit_through_each_level(gl):
+    from difflight import reference
+
+    truth = pose.truth_scene(pose.mallet(), 48)
+    start = pose.start_scene(truth, 15.0, 5.0, np.random.default_rng(3), materials=False)
+    res, errs, level_starts = pose.pose_history(start, reference.render(truth), ["translate", "rotate"], truth)
+    assert math.isclose(errs[0], 15.0, abs_tol=1e-4)
+    assert math.isclose(errs[-1], pose.errors(res, truth)["rot"], abs_tol=1e-3)
+    assert errs[-1] < 1.0
+    # the continuous levels and the exact refinement's, in order, each with a step
+    assert level_starts[0] == 0 and len(level_starts) >= 3
+    assert all(a < b for a, b in zip(level_starts, level_starts[1:])) and level_starts[-1] < len(errs) - 1
