@@ -155,7 +155,10 @@ ANTIALIAS = ("walk", "nvdiffrast")  # the visibility terms `setup` takes
 BLUR_RADIUS = 8  # taps each side of the residual's Gaussian blur
 BLURS = (4.0, 2.0)  # the continuous solve's levels: a wide basin first, then a sharper one
 EXACT_BLURS = (4.0, 2.0, 1.0)  # then `refine_exact`'s, on the GL-exact image
-FALLBACK = ("nvdiffrast",)  # `refine_exact`'s other Jacobians, where the fit's own finds no descent
+# `refine_exact`'s other Jacobians, in order, where the fit's own finds no descent: the
+# nvdiffrast-style term's, then central differences of the exact residual itself
+FALLBACK = ("nvdiffrast", "differences")
+FD_STEP = 2e-3  # the differences' step in natural units (a few tenths of a pixel of motion at 128x128)
 
 
 def gaussian_blur(img, sigma):
@@ -389,11 +392,39 @@ def refine_exact(problem: GeometryProblem, scene: Scene, rotation0, natural: dic
         return exact_residuals(dataclasses.replace(problem, blur=jnp.float32(sigma)), scene, rotation0, nat)
 
     def jacobian_of(sigma, term, nat):
+        if term == "differences":
+            return differences(lambda x: residual_of(sigma, x), nat, free, FD_STEP)
         return _jacobian(dataclasses.replace(problem, blur=jnp.float32(sigma), antialias=term), nat)[1]
 
     terms = [problem.antialias] + [a for a in FALLBACK if a != problem.antialias]
     report = None if on_step is None else lambda sigma, nat: on_step(("exact", sigma), nat)
     return exact_lm(residual_of, jacobian_of, natural, free, terms, blurs, max_steps, report)
+
+
+def differences(residual_of, natural: dict, free, h: float) -> dict:
+    """{key: (n, size)} central differences of ``residual_of(natural)`` (float64 (n,), or None
+    outside the domain) in each entry of ``free``, by ``h`` times max(1, |value|): the Jacobian
+    of a residual that is piecewise constant below that scale, such as the GL-exact image's
+    (one-sided where one side leaves the domain, zero where both do)."""
+    r0 = residual_of(natural)
+    out = {}
+    for n in free:
+        x = np.asarray(natural[n], np.float32)
+        cols = []
+        for i in range(x.size):
+            step = np.float32(h * max(1.0, abs(float(x.flat[i]))))
+            ends = []
+            for sign in (1.0, -1.0):
+                y = x.copy()
+                y.flat[i] += sign * step
+                ends.append((sign, residual_of({**natural, n: jnp.asarray(y)})))
+            ends = [(sign, r) for sign, r in ends if r is not None] or [(0.0, r0)]
+            if len(ends) == 1:  # one-sided from the value itself
+                ends.append((0.0, r0))
+            (s1, r1), (s2, r2) = ends
+            cols.append((r1 - r2) / (float(step) * (s1 - s2)) if s1 != s2 else np.zeros_like(r0))
+        out[n] = np.stack(cols, 1)
+    return out
 
 
 def exact_lm(residual_of, jacobian_of, natural: dict, free, terms, blurs, max_steps: int, on_step=None, done=None):
@@ -402,9 +433,10 @@ def exact_lm(residual_of, jacobian_of, natural: dict, free, terms, blurs, max_st
     down. residual_of(sigma, natural): float64 (n,), or None outside the domain;
     jacobian_of(sigma, term, natural): {key: (n, size)} for each key of ``free``, with the
     visibility term ``term``. Where no damping of a step along the first of ``terms`` lowers the
-    loss, the next is tried (`FALLBACK`), and kept while it leads down; a level ends when none
-    does, or where ``done(natural, new natural, residual, new residual)`` says so after a step
-    (by default: where it lowered the loss by at most 1e-7 of it). on_step(sigma, natural):
+    loss (or a step changes no residual, so that no shorter one will), the next is tried
+    (`FALLBACK`), and kept while it leads down; a level ends when none does, or where
+    ``done(natural, new natural, residual, new residual)`` says so after a step (by default:
+    where it lowered the loss by at most 1e-7 of it). on_step(sigma, natural):
     called after each step taken. Returns (natural, steps: the Jacobians computed)."""
     natural = {n: jnp.asarray(v) for n, v in natural.items()}
     sizes = np.cumsum([0] + [int(np.size(natural[n])) for n in free])  # each entry's slice of a step
@@ -428,6 +460,8 @@ def exact_lm(residual_of, jacobian_of, natural: dict, free, terms, blurs, max_st
                     cand[n] = natural[n] + jnp.asarray(d[i:j].reshape(np.shape(natural[n])), jnp.float32)
                 rc = residual_of(sigma, cand)
                 fc = float(rc @ rc) if rc is not None else math.inf
+                if fc == f:  # the step changed no residual: no shorter one will
+                    break
                 if fc < f:
                     taken = True
                     small = f - fc <= 1e-7 * f if done is None else done(natural, cand, r, rc)
@@ -877,11 +911,17 @@ def fit_views(scenes, targets, shared, own, solver, *, masks=None, holds=None, m
         return tuple(dataclasses.replace(p, blur=jnp.float32(sigma)) for p in problems)
 
     free = [k for k in flat if k[1] in GEOMETRY_NAMES]
+
+    def exact_jacobian(sigma, term, nat):
+        if term == "differences":
+            return differences(lambda x: exact(blurred(sigma), x), nat, free, FD_STEP)
+        return _views_jacobian(blurred(sigma), lambda i: view_natural(nat, i), free, term)
+
     if exact_blurs:
         terms = [problems[0].antialias] + [a for a in FALLBACK if a != problems[0].antialias]
         flat, exact_steps = exact_lm(
             lambda sigma, nat: exact(blurred(sigma), nat),
-            lambda sigma, term, nat: _views_jacobian(blurred(sigma), lambda i: view_natural(nat, i), free, term),
+            exact_jacobian,
             flat,
             free,
             terms,

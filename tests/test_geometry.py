@@ -2,6 +2,7 @@
 and pose, camera and silhouette fits whose images stay the GL-exact render."""
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
@@ -187,6 +188,25 @@ def test_vertex_jacobian_agrees_with_finite_differences():
     p = _problem(scene, ["vertices"])
     rel, norm = _directional_check(p, ["vertices"], 1.0)
     assert norm > 0 and rel < 0.8, rel
+
+
+def test_exact_refinements_differences_are_the_derivative_one_sided_at_the_domain_edge():
+    """`refine_exact`'s last fallback Jacobian: central differences of the residual, one-sided
+    where a side leaves the domain (a scale at 0), zero where both do."""
+
+    def residual(nat):
+        s, t = float(nat["scale"]), np.asarray(nat["translate"], np.float64)
+        return None if s <= 0 else np.array([s * s, np.sin(t[0]) + t[1] * t[2], math.log(s)])
+
+    nat = {"scale": jnp.float32(0.5), "translate": jnp.asarray([0.3, -0.2, 0.4], jnp.float32)}
+    jac = GF.differences(residual, nat, ["translate", "scale"], 1e-3)
+    assert jac["translate"].shape == (3, 3) and jac["scale"].shape == (3, 1)
+    np.testing.assert_allclose(jac["translate"][1], [math.cos(0.3), 0.4, -0.2], atol=1e-4)  # float32 steps
+    np.testing.assert_allclose(jac["scale"][:, 0], [1.0, 0.0, 2.0], rtol=1e-3)
+    edge = GF.differences(residual, {**nat, "scale": jnp.float32(5e-4)}, ["scale"], 1e-3)["scale"][:, 0]
+    assert np.isfinite(edge).all() and edge[0] == pytest.approx(2 * 5e-4 + 1e-3, rel=1e-2)  # forward only
+    only_here = GF.differences(lambda n: None if float(n["scale"]) != 0.5 else np.ones(2), nat, ["scale"], 1e-3)
+    assert only_here["scale"].shape == (2, 1) and not only_here["scale"].any()
 
 
 def test_gradients_finite_for_degenerate_edge_on_and_near_plane_triangles():
