@@ -283,45 +283,67 @@ def _dnatural(name: str, u, nat) -> np.ndarray:
 
 
 def solve_continuous(problem: GeometryProblem, u0: dict, blurs, on_step=None):
+    """The continuous levels of one image by `host_lm`: each step one Jacobian, by the program
+    `refine_exact` and the standard errors use (`_jacobian`), each trial one residual
+    (`_trial_residuals`). on_step(level, natural): called after each step taken, with level
+    ("continuous", blur). Returns (natural values, steps, whether the steps ran out)."""
+
+    def at(sigma, term=None):
+        return dataclasses.replace(problem, blur=jnp.float32(sigma), antialias=term or problem.antialias)
+
+    return host_lm(
+        lambda sigma, nat: _trial_residuals(at(sigma), nat),
+        lambda sigma, term, nat: _jacobian(at(sigma, term), nat)[1],
+        u0,
+        lambda n: n,
+        blurs,
+        problem,
+        on_step,
+    )
+
+
+def host_lm(residual_of, jacobian_of, u0: dict, name_of, blurs, problem: GeometryProblem, on_step=None):
     """The continuous levels by Levenberg-Marquardt on the host (`exact_lm`) over the
-    unconstrained values, for the solver's tolerances (optimistix's Cauchy test of the step and
-    the residuals' change): each step one Jacobian, by the program `refine_exact` and the
-    standard errors use (`_jacobian`), each trial one residual (`_trial_residuals`).
-    on_step(level, natural): called after each step taken, with level ("continuous", blur).
-    Returns (natural values, steps, whether the steps ran out)."""
-    names = problem.names
-    dirs = [n for n in names if BOUNDS.get(n) == "direction"]
+    unconstrained values ``u0`` (a dict; ``name_of(key)``: the parameter a key holds), for the
+    solver's tolerances (optimistix's Cauchy test of the step and the residuals' change).
+    residual_of(sigma, natural): the residuals at the natural values; jacobian_of(sigma, term,
+    natural): their Jacobian, {key: (n, size)}; each direction's ``|u|^2 - 1`` is appended to
+    both, to keep its length. Returns (natural values, steps, whether the steps ran out)."""
+    keys = list(u0)
+    dirs = [k for k in keys if BOUNDS.get(name_of(k)) == "direction"]
     rtol, atol = float(problem.solver.optx.rtol), float(problem.solver.optx.atol)
 
-    def pins(u):
-        return np.array([float(np.sum(np.square(np.asarray(u[n], np.float64)))) - 1.0 for n in dirs])
+    def natural_of(u):
+        return {k: _natural(name_of(k), u[k]) for k in keys}
 
-    def residual_of(sigma, u):
-        p = dataclasses.replace(problem, blur=jnp.float32(sigma))
-        r = np.concatenate([np.asarray(_trial_residuals(p, _natural_all(names, u)), np.float64), pins(u)])
+    def pins(u):
+        return np.array([float(np.sum(np.square(np.asarray(u[k], np.float64)))) - 1.0 for k in dirs])
+
+    def residuals_at(sigma, u):
+        r = np.concatenate([np.asarray(residual_of(sigma, natural_of(u)), np.float64), pins(u)])
         return r if np.isfinite(r).all() else None
 
-    def jacobian_of(sigma, term, u):
-        nat = _natural_all(names, u)
-        jac = _jacobian(dataclasses.replace(problem, blur=jnp.float32(sigma), antialias=term), nat)[1]
+    def jacobian_at(sigma, term, u):
+        nat = natural_of(u)
+        jac = jacobian_of(sigma, term, nat)
         out = {}
-        for n in names:
-            j = np.asarray(jac[n], np.float64) @ _dnatural(n, u[n], nat[n])
+        for k in keys:
+            j = np.asarray(jac[k], np.float64) @ _dnatural(name_of(k), u[k], nat[k])
             rows = np.zeros((len(dirs), j.shape[1]))
-            if n in dirs:
-                rows[dirs.index(n)] = 2.0 * np.asarray(u[n], np.float64).reshape(-1)
-            out[n] = np.concatenate([j, rows])
+            if k in dirs:
+                rows[dirs.index(k)] = 2.0 * np.asarray(u[k], np.float64).reshape(-1)
+            out[k] = np.concatenate([j, rows])
         return out
 
     def done(u, v, r, rv):
-        dy = max(float(np.max(np.abs(np.asarray(v[n], np.float64) - np.asarray(u[n], np.float64))
-                            / (atol + rtol * np.abs(np.asarray(v[n], np.float64))))) for n in names)  # fmt: skip
+        dy = max(float(np.max(np.abs(np.asarray(v[k], np.float64) - np.asarray(u[k], np.float64))
+                            / (atol + rtol * np.abs(np.asarray(v[k], np.float64))))) for k in keys)  # fmt: skip
         return dy < 1 and float(np.max(np.abs(rv - r) / (atol + rtol * np.abs(r)))) < 1
 
-    report = None if on_step is None else lambda s, u: on_step(("continuous", s), _natural_all(names, u))
-    terms = [problem.antialias]
-    u, steps = exact_lm(residual_of, jacobian_of, u0, names, terms, blurs, problem.max_steps, report, done)
-    return _natural_all(names, u), steps, steps >= problem.max_steps
+    report = None if on_step is None else lambda sigma, u: on_step(("continuous", sigma), natural_of(u))
+    terms, max_steps = [problem.antialias], problem.max_steps
+    u, steps = exact_lm(residuals_at, jacobian_at, u0, keys, terms, blurs, max_steps, report, done)
+    return natural_of(u), steps, steps >= max_steps
 
 
 def host_solves(problem: GeometryProblem) -> bool:
@@ -352,6 +374,14 @@ def _solve_views(problems: tuple, u0: dict):
         "own": tuple(_natural_all(tuple(o), v) for o, v in zip(u0["own"], sol.value["own"])),
     }
     return natural, sol.result, sol.stats["num_steps"]
+
+
+@eqx.filter_jit
+def _views_residuals(problems: tuple, thetas: tuple):
+    """Several images' stacked residuals (`fit_views`), each at its own natural values."""
+    clips = [_geometry(p, t)[0] for p, t in zip(problems, thetas)]
+    ids = visible_triangles_views(clips, [p.faces for p in problems], [p.size for p in problems])
+    return jnp.concatenate([residuals(p, t, i) for p, t, i in zip(problems, thetas, ids)])
 
 
 @eqx.filter_jit
@@ -886,29 +916,43 @@ def fit_views(scenes, targets, shared, own, solver, *, masks=None, holds=None, m
         "shared": {n: _unconstrained(n, jnp.asarray(setups[0].init[n])) for n in shared},
         "own": tuple({n: _unconstrained(n, jnp.asarray(su.init[n])) for n in o} for su, o in zip(setups, owns)),
     }
-    steps = 0
-    for sigma in blurs:  # one compiled solve for every level
-        problems = tuple(dataclasses.replace(p, blur=jnp.float32(sigma)) for p in problems)
-        natural, result, level_steps = _solve_views(problems, u0)
-        u0 = {
-            "shared": {n: _unconstrained(n, v) for n, v in natural["shared"].items()},
-            "own": tuple({n: _unconstrained(n, v) for n, v in o.items()} for o in natural["own"]),
-        }
-        steps += int(level_steps)
-    flat = {(None, n): v for n, v in natural["shared"].items()}
-    for i, o in enumerate(natural["own"]):
-        flat.update({(i, n): v for n, v in o.items()})
 
     def view_natural(nat, i):
         return {**{n: nat[(None, n)] for n in shared}, **{n: nat[(i, n)] for n in owns[i]}}
+
+    def blurred(sigma, term=None):
+        return tuple(dataclasses.replace(p, blur=jnp.float32(sigma), antialias=term or p.antialias) for p in problems)
+
+    steps, result = 0, optx.RESULTS.successful
+    if host_solves(problems[0]):  # on flat keys (None, name): shared, (i, name): image i's own
+        u_flat = {(None, n): v for n, v in u0["shared"].items()}
+        for i, o in enumerate(u0["own"]):
+            u_flat.update({(i, n): v for n, v in o.items()})
+        flat, steps, ran_out = host_lm(
+            lambda sigma, nat: _views_residuals(blurred(sigma), tuple(view_natural(nat, i) for i in range(n_img))),
+            lambda sigma, term, nat: _views_jacobian(blurred(sigma), lambda i: view_natural(nat, i), list(nat), term),
+            u_flat,
+            lambda k: k[1],
+            blurs,
+            problems[0],
+        )
+        result = optx.RESULTS.nonlinear_max_steps_reached if ran_out else result
+    else:
+        for sigma in blurs:  # one compiled solve for every level
+            natural, result, level_steps = _solve_views(blurred(sigma), u0)
+            u0 = {
+                "shared": {n: _unconstrained(n, v) for n, v in natural["shared"].items()},
+                "own": tuple({n: _unconstrained(n, v) for n, v in o.items()} for o in natural["own"]),
+            }
+            steps += int(level_steps)
+        flat = {(None, n): v for n, v in natural["shared"].items()}
+        for i, o in enumerate(natural["own"]):
+            flat.update({(i, n): v for n, v in o.items()})
 
     def exact(ps, nat):
         parts = [exact_residuals(p, sc, su.rotation0, view_natural(nat, i))
                  for i, (p, sc, su) in enumerate(zip(ps, scenes, setups))]  # fmt: skip
         return None if any(x is None for x in parts) else np.concatenate(parts)
-
-    def blurred(sigma):
-        return tuple(dataclasses.replace(p, blur=jnp.float32(sigma)) for p in problems)
 
     free = [k for k in flat if k[1] in GEOMETRY_NAMES]
 
