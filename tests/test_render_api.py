@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 import difflight as dl
+from difflight import pipeline
 
 W, H = 48, 32
 MODELS = ("lambert", "phong", "blinn", "toon", "minnaert")
@@ -74,7 +75,8 @@ def test_render_unorm8_is_the_bytes_of_render(model, interp, light, compiles):
     # padded for any pose (a geometry fit's renders): the same bytes, and one program for two poses
     np.testing.assert_array_equal(dl.render_unorm8(s, any_pose=True), got)
     turned = dataclasses.replace(s, rotate_deg=(35.0, -50.0, 10.0), translate=(0.3, 0.1, 0.0), scale=0.45)
-    dl.coverage(turned)  # its rasterization's programs compiled first: those may depend on the pose
+    # its rasterization's depth tests compiled first: their padded counts may depend on the pose
+    pipeline.rasterize_scene(turned, any_pose=True)
     n = compiles["n"]
     padded = dl.render_unorm8(turned, any_pose=True)
     assert compiles["n"] == n, f"{compiles['n'] - n} compilations for another pose"
