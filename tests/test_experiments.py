@@ -60,3 +60,15 @@ def test_pose_history_runs_from_the_start_angle_to_the_fit_through_each_level(gl
     # the continuous levels and the exact refinement's, in order, each with a step
     assert level_starts[0] == 0 and len(level_starts) >= 3
     assert all(a < b for a, b in zip(level_starts, level_starts[1:])) and level_starts[-1] < len(errs) - 1
+
+
+def test_camera_start_is_offset_by_the_asked_share_and_the_errors_measure_it():
+    from experiments import camera
+
+    truth = pose.truth_scene(pose.mallet(), 32)
+    for seed in range(4):
+        start = camera.start_scene(truth, 10.0, np.random.default_rng(seed))
+        eye, fovy = camera.errors_pct(start.camera.eye, start.camera.fovy_deg, truth)
+        assert math.isclose(eye, 10.0, rel_tol=1e-6) and math.isclose(fovy, 10.0, rel_tol=1e-6)
+        assert start.camera.target == truth.camera.target and start.rotate_deg == truth.rotate_deg
+    assert camera.errors_pct(truth.camera.eye, truth.camera.fovy_deg, truth) == (0.0, 0.0)
