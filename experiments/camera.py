@@ -25,7 +25,7 @@ import numpy as np
 
 import difflight as dl
 
-from .pose import MESHES, mesh_of, truth_scene
+from .pose import MESHES, gl_targets
 
 TARGET_PCT = 0.1  # issue 20: eye and fovy to 0.1 %
 
@@ -75,27 +75,23 @@ def main(argv=None) -> int:
     )
     print("|---|---|---|---|---|---|---|---|")
     rows = []
-    for mesh_name in meshes:
-        mesh = mesh_of(mesh_name)
-        for size in sizes:
-            truth = truth_scene(mesh, size)
-            target = reference.render(truth)
-            runs = []
-            for i in range(args.starts):
-                start = start_scene(truth, args.offset, np.random.default_rng((args.seed, i, size)))
-                res = dl.fit(start, target, fit=["camera_eye", "fovy"])
-                eye, fovy = errors_pct(res.params["camera_eye"], res.params["fovy_deg"], truth)
-                runs.append({"eye": eye, "fovy": fovy, "steps": res.steps, "seconds": res.seconds})
-            eyes, fovys, steps = ([r[k] for r in runs] for k in ("eye", "fovy", "steps"))
-            warm = [r["seconds"] for r in runs[1:]] or [runs[0]["seconds"]]
-            within = sum(r["eye"] < TARGET_PCT and r["fovy"] < TARGET_PCT for r in runs)
-            print(
-                f"| {mesh_name} | {size} | {statistics.median(eyes):.3f} / {max(eyes):.3f} "
-                f"| {statistics.median(fovys):.3f} / {max(fovys):.3f} | {statistics.median(steps):g} "
-                f"| {statistics.median(warm):.1f} | {runs[0]['seconds']:.1f} | {within}/{len(runs)} |",
-                flush=True,
-            )
-            rows.append({"mesh": mesh_name, "size": size, "offset_pct": args.offset, "runs": runs})
+    for mesh_name, size, truth, target in gl_targets(meshes, sizes):
+        runs = []
+        for i in range(args.starts):
+            start = start_scene(truth, args.offset, np.random.default_rng((args.seed, i, size)))
+            res = dl.fit(start, target, fit=["camera_eye", "fovy"])
+            eye, fovy = errors_pct(res.params["camera_eye"], res.params["fovy_deg"], truth)
+            runs.append({"eye": eye, "fovy": fovy, "steps": res.steps, "seconds": res.seconds})
+        eyes, fovys, steps = ([r[k] for r in runs] for k in ("eye", "fovy", "steps"))
+        warm = [r["seconds"] for r in runs[1:]] or [runs[0]["seconds"]]
+        within = sum(r["eye"] < TARGET_PCT and r["fovy"] < TARGET_PCT for r in runs)
+        print(
+            f"| {mesh_name} | {size} | {statistics.median(eyes):.3f} / {max(eyes):.3f} "
+            f"| {statistics.median(fovys):.3f} / {max(fovys):.3f} | {statistics.median(steps):g} "
+            f"| {statistics.median(warm):.1f} | {runs[0]['seconds']:.1f} | {within}/{len(runs)} |",
+            flush=True,
+        )
+        rows.append({"mesh": mesh_name, "size": size, "offset_pct": args.offset, "runs": runs})
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"rows": rows}, f, indent=1)

@@ -80,6 +80,17 @@ def truth_scene(mesh: dl.Mesh, size: int) -> dl.Scene:
     )
 
 
+def gl_targets(meshes, sizes):
+    """Yield (mesh name, size, true scene, its GL driver image) for each mesh and size."""
+    from difflight import reference
+
+    for mesh_name in meshes:
+        mesh = mesh_of(mesh_name)
+        for size in sizes:
+            truth = truth_scene(mesh, size)
+            yield mesh_name, size, truth, reference.render(truth)
+
+
 def start_scene(truth: dl.Scene, angle_deg: float, shift_pct: float, rng, materials: bool) -> dl.Scene:
     """``truth`` turned by ``angle_deg`` about a random axis and shifted by ``shift_pct`` % of the
     object's size in a random direction (and, with ``materials``, a perturbed colour and
@@ -274,52 +285,48 @@ def main(argv=None) -> int:
     print(head)
     print(sep)
     rows = []
-    for mesh_name in meshes:
-        mesh = mesh_of(mesh_name)
-        for size in sizes:
-            truth = truth_scene(mesh, size)
-            target = reference.render(truth)
-            cold = None
-            for angle in angles:
-                for shift in shifts:
-                    runs = []
-                    for i in range(starts):
-                        rng = np.random.default_rng((args.seed, i, int(angle * 100), int(shift * 100)))
-                        start = start_scene(truth, angle, shift, rng, materials)
-                        res = run_fit(start, target, fit, args.antialias)
-                        e = errors(res, truth)
-                        if cold is None:
-                            cold = res.seconds
-                            e["cold"] = True
-                        runs.append({**e, "steps": res.steps, "seconds": res.seconds, "success": res.success})
-                    rot = [r["axis" if "axis" in r else "rot"] for r in runs]
-                    conv = sum(a < args.rot_tol and r["tr"] < args.tr_tol for a, r in zip(rot, runs))
-                    warm = [r["seconds"] for r in runs if not r.get("cold")]
+    for mesh_name, size, truth, target in gl_targets(meshes, sizes):
+        cold = None
+        for angle in angles:
+            for shift in shifts:
+                runs = []
+                for i in range(starts):
+                    rng = np.random.default_rng((args.seed, i, int(angle * 100), int(shift * 100)))
+                    start = start_scene(truth, angle, shift, rng, materials)
+                    res = run_fit(start, target, fit, args.antialias)
+                    e = errors(res, truth)
+                    if cold is None:
+                        cold = res.seconds
+                        e["cold"] = True
+                    runs.append({**e, "steps": res.steps, "seconds": res.seconds, "success": res.success})
+                rot = [r["axis" if "axis" in r else "rot"] for r in runs]
+                conv = sum(a < args.rot_tol and r["tr"] < args.tr_tol for a, r in zip(rot, runs))
+                warm = [r["seconds"] for r in runs if not r.get("cold")]
 
-                    def col(key, spec, agg2=_p90, runs=runs):
-                        xs = [r[key] for r in runs if key in r]
-                        return f"{format(_med(xs), spec)} / {format(agg2(xs), spec)}" if xs else "-"
+                def col(key, spec, agg2=_p90, runs=runs):
+                    xs = [r[key] for r in runs if key in r]
+                    return f"{format(_med(xs), spec)} / {format(agg2(xs), spec)}" if xs else "-"
 
-                    line = (
-                        f"| {mesh_name} | {size} | {angle:g} | {shift:g} | {col('rot', '.3f')} | {col('axis', '.3f')} "
-                        f"| {col('tr', '.3f')} | {_med([r['steps'] for r in runs]):g} | {_med(warm):.1f} "
-                        f"| {cold:.1f} | {conv}/{starts} |"
-                    )
-                    if materials:
-                        line += f" {col('color', '.2f', max)} | {col('shininess', '.2%', max)} |"
-                    print(line, flush=True)
-                    rows.append(
-                        {
-                            "mesh": mesh_name,
-                            "size": size,
-                            "angle_deg": angle,
-                            "shift_pct": shift,
-                            "cold_seconds": cold,
-                            "converged": conv,
-                            "starts": starts,
-                            "runs": runs,
-                        }
-                    )
+                line = (
+                    f"| {mesh_name} | {size} | {angle:g} | {shift:g} | {col('rot', '.3f')} | {col('axis', '.3f')} "
+                    f"| {col('tr', '.3f')} | {_med([r['steps'] for r in runs]):g} | {_med(warm):.1f} "
+                    f"| {cold:.1f} | {conv}/{starts} |"
+                )
+                if materials:
+                    line += f" {col('color', '.2f', max)} | {col('shininess', '.2%', max)} |"
+                print(line, flush=True)
+                rows.append(
+                    {
+                        "mesh": mesh_name,
+                        "size": size,
+                        "angle_deg": angle,
+                        "shift_pct": shift,
+                        "cold_seconds": cold,
+                        "converged": conv,
+                        "starts": starts,
+                        "runs": runs,
+                    }
+                )
     mitsuba = {}
     if args.mitsuba:
         from . import mitsuba_pose
