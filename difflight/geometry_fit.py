@@ -353,6 +353,16 @@ def host_solves(problem: GeometryProblem) -> bool:
     return isinstance(problem.solver.optx, optx.LevenbergMarquardt) and "vertices" not in problem.names
 
 
+def views_residuals(problems, thetas):
+    """Several images' stacked residuals (`fit_views`), each at its own natural values."""
+    clips = [_geometry(p, t)[0] for p, t in zip(problems, thetas)]
+    ids = visible_triangles_views(clips, [p.faces for p in problems], [p.size for p in problems])
+    return jnp.concatenate([residuals(p, t, i) for p, t, i in zip(problems, thetas, ids)])
+
+
+_views_residuals = eqx.filter_jit(views_residuals)  # a trial step's, without their Jacobian
+
+
 @eqx.filter_jit
 def _solve_views(problems: tuple, u0: dict):
     """One solve of several images (`fit_views`): ``u0`` is {"shared": {...}, "own": ({...}, ...)},
@@ -360,9 +370,7 @@ def _solve_views(problems: tuple, u0: dict):
 
     def fn(u, _):
         thetas = [_natural_all(p.names, {**u["shared"], **own}) for p, own in zip(problems, u["own"])]
-        clips = [_geometry(p, t)[0] for p, t in zip(problems, thetas)]
-        ids = visible_triangles_views(clips, [p.faces for p in problems], [p.size for p in problems])
-        parts = [residuals(p, t, i) for p, t, i in zip(problems, thetas, ids)]
+        parts = [views_residuals(problems, thetas)]
         for part in (u["shared"], *u["own"]):
             parts += [(jnp.sum(part[n] * part[n]) - 1.0)[None] for n in part if BOUNDS.get(n) == "direction"]
         return jnp.concatenate(parts)
@@ -374,14 +382,6 @@ def _solve_views(problems: tuple, u0: dict):
         "own": tuple(_natural_all(tuple(o), v) for o, v in zip(u0["own"], sol.value["own"])),
     }
     return natural, sol.result, sol.stats["num_steps"]
-
-
-@eqx.filter_jit
-def _views_residuals(problems: tuple, thetas: tuple):
-    """Several images' stacked residuals (`fit_views`), each at its own natural values."""
-    clips = [_geometry(p, t)[0] for p, t in zip(problems, thetas)]
-    ids = visible_triangles_views(clips, [p.faces for p in problems], [p.size for p in problems])
-    return jnp.concatenate([residuals(p, t, i) for p, t, i in zip(problems, thetas, ids)])
 
 
 @eqx.filter_jit
