@@ -443,18 +443,22 @@ def differences(residual_of, natural: dict, free, h: float) -> dict:
         cols = []
         for i in range(x.size):
             step = np.float32(h * max(1.0, abs(float(x.flat[i]))))
-            ends = []
-            for sign in (1.0, -1.0):
-                y = x.copy()
-                y.flat[i] += sign * step
-                ends.append((sign, residual_of({**natural, n: jnp.asarray(y)})))
-            ends = [(sign, r) for sign, r in ends if r is not None] or [(0.0, r0)]
-            if len(ends) == 1:  # one-sided from the value itself
-                ends.append((0.0, r0))
-            (s1, r1), (s2, r2) = ends
-            cols.append((r1 - r2) / (float(step) * (s1 - s2)) if s1 != s2 else np.zeros_like(r0))
+            hi, lo = (residual_of({**natural, n: jnp.asarray(_moved(x, i, sign * step))}) for sign in (1.0, -1.0))
+            if hi is not None and lo is not None:
+                cols.append((hi - lo) / (2.0 * float(step)))
+            elif hi is not None or lo is not None:  # one-sided from the value itself
+                cols.append((hi - r0) / float(step) if hi is not None else (r0 - lo) / float(step))
+            else:
+                cols.append(np.zeros_like(r0))
         out[n] = np.stack(cols, 1)
     return out
+
+
+def _moved(x: np.ndarray, i: int, by) -> np.ndarray:
+    """A copy of ``x`` with its flat entry ``i`` moved by ``by``."""
+    y = x.copy()
+    y.flat[i] += by
+    return y
 
 
 def exact_lm(residual_of, jacobian_of, natural: dict, free, terms, blurs, max_steps: int, on_step=None, done=None):
