@@ -143,7 +143,7 @@ WALK = 64  # the most triangles a walk along one pixel pair's segment crosses (m
 SHORT_WALK = 4  # the steps every pair's walk takes before the pairs still walking are compacted
 
 
-def _walk(e, orient, adj, wf, start_tri, end_tri, Xs, Ys, Xe, Ye, steps: int = WALK):
+def _walk(e, orient, adj, wf, start_tri, end_tri, Xs, Ys, Xe, Ye, room: int, steps: int = WALK):
     """From ``start_tri`` at the start point towards the end point (NDC, each (...)), across
     shared edges while the next triangle faces the same way: the edge by which the segment
     leaves the start's surface. orient (F,): the sign of each triangle's ``det(c0, c1, c2)``,
@@ -157,7 +157,8 @@ def _walk(e, orient, adj, wf, start_tri, end_tri, Xs, Ys, Xe, Ye, steps: int = W
     the GL rasterization's snapped one: the edge is the one just beyond the end); 0 where the
     surface goes on to the end pixel's triangle, or the walk is longer than `WALK`. tri, edge:
     the triangle and its edge (index k of `edge_functions`) at levels 1 and 2. steps: the most
-    triangles a walk crosses (1: the start triangle's own edges only, as nvdiffrast's)."""
+    triangles a walk crosses (1: the start triangle's own edges only, as nvdiffrast's); room:
+    how many walks may go on past `SHORT_WALK` steps (those of an outline)."""
     shape = start_tri.shape
     data = tuple(a.reshape(-1) for a in (end_tri, Xs, Ys, Xe, Ye))
 
@@ -193,7 +194,7 @@ def _walk(e, orient, adj, wf, start_tri, end_tri, Xs, Ys, Xe, Ye, steps: int = W
         level = jnp.where(going, 0, level)
         return level.reshape(shape), cur.reshape(shape), edge.reshape(shape)
     n = flat.shape[0]
-    room = min(n, 8 * sum(shape))  # an outline crosses about this many pairs, or fewer
+    room = min(n, room)
     idx = jnp.nonzero(state[1], size=room, fill_value=n)[0]
     take = lambda a: jnp.take(a, idx, mode="clip")  # noqa: E731
     sub = tuple(take(a) for a in state)
@@ -220,33 +221,61 @@ def _crossing(e, tri, k, Xs, Ys, Xe, Ye):
     return jnp.where(ok, a_s / jnp.where(ok, a_s - a_e, 1.0), 0.0), ek
 
 
-def _pair_blend(ids, adj, wf, cw, e, zc, rgba, shade, axis: int, nvdiffrast: bool = False):
-    """The box filter across the visibility edges between each pixel and its next neighbour
-    along ``axis`` (1: the pixel to the right, 0: the one above): (what the first of each pair
-    gains, what the second gains), each (H', W', 4). nvdiffrast: the baseline of nvdiffrast's
-    ``antialias`` instead (the edge one of the pixel's own triangle's, on the axis it is more
-    perpendicular to, towards the neighbour pixel's colour; no intersection edges)."""
+def _pairs(h: int, w: int):
+    """Every pair of neighbouring pixels, the horizontal ones (each pixel and the one to its
+    right) then the vertical ones (each pixel and the one above): their flat pixel indices
+    (P,) twice, and whether each pair is horizontal."""
+    i = np.arange(h * w).reshape(h, w)
+    p = np.concatenate([i[:, :-1].reshape(-1), i[:-1, :].reshape(-1)])
+    q = np.concatenate([i[:, 1:].reshape(-1), i[1:, :].reshape(-1)])
+    return p, q, np.arange(len(p)) < h * (w - 1)
+
+
+def _blend(ids, adj, wf, cw, e, zc, shade, nvdiffrast: bool = False):
+    """Each pixel's colour and coverage (H, W, 4) with the box filter across the visibility
+    edges between it and its neighbours to the right and above. nvdiffrast: the baseline of
+    nvdiffrast's ``antialias`` instead (the edge one of the pixel's own triangle's, on the axis
+    it is more perpendicular to, towards the neighbour pixel's colour; no intersection edges).
+    Both axes' pairs go through one walk, and the pixels and the other surfaces at them
+    through one shading (`surface_colors`): one copy of each in the compiled program."""
     h, w = ids.shape
-    X, Y = _ndc(w, h)
-    lo = (slice(None), slice(0, w - 1)) if axis == 1 else (slice(0, h - 1), slice(None))
-    hi = (slice(None), slice(1, w)) if axis == 1 else (slice(1, h), slice(None))
-    A, B = ids[lo], ids[hi]
-    Xp, Yp, Xq, Yq = X[lo], Y[lo], X[hi], Y[hi]
-    shape = A.shape
+    p, q, horizontal = _pairs(h, w)
+    X, Y = (a.reshape(-1) for a in _ndc(w, h))
+    flat_ids = ids.reshape(-1)
+    A, B = flat_ids[p], flat_ids[q]
+    Xp, Yp, Xq, Yq = X[p], Y[p], X[q], Y[q]
     sg = jax.lax.stop_gradient
     es, wc = sg(e), sg(cw[..., 2])
     orient = jnp.sign(jnp.sum(es[:, 0] * sg(cw)[:, 0], axis=-1))
     differ = A != B
     steps = 1 if nvdiffrast else WALK
-    lev_a, tri_a, k_a = _walk(es, orient, adj, wf, jnp.where(differ, A, -1), B, Xp, Yp, Xq, Yq, steps)
-    lev_b, tri_b, k_b = _walk(es, orient, adj, wf, jnp.where(differ, B, -1), A, Xq, Yq, Xp, Yp, steps)
+    n = A.shape[0]
+    # each pair walked from both ends at once: from its first pixel towards the second, then back
+    both = lambda a, b: jnp.concatenate([a, b])  # noqa: E731
+    lev, tri_w, k_w = _walk(
+        es, orient, adj, wf, both(jnp.where(differ, A, -1), jnp.where(differ, B, -1)), both(B, A),
+        both(Xp, Xq), both(Yp, Yq), both(Xq, Xp), both(Yq, Yp), 32 * (h + w), steps,
+    )  # fmt: skip
+    lev_a, lev_b, tri_a, tri_b, k_a, k_b = lev[:n], lev[n:], tri_w[:n], tri_w[n:], k_w[:n], k_w[n:]
     # the pairs an edge lies between (an outline's worth, or fewer), compacted
-    active = (differ & (jnp.maximum(lev_a, lev_b) > 0)).reshape(-1)
-    n = active.shape[0]
-    idx = jnp.nonzero(active, size=min(n, 8 * (h + w)), fill_value=n)[0]
-    take = lambda a: jnp.take(a.reshape((n,) + a.shape[len(shape) :]), idx, axis=0, mode="clip")  # noqa: E731
+    active = differ & (jnp.maximum(lev_a, lev_b) > 0)
+    idx = jnp.nonzero(active, size=min(n, 16 * (h + w)), fill_value=n)[0]
+    take = lambda a: jnp.take(a, idx, axis=0, mode="clip")  # noqa: E731
     A, B, lev_a, lev_b, tri_a, tri_b, k_a, k_b = map(take, (A, B, lev_a, lev_b, tri_a, tri_b, k_a, k_b))
-    Xp, Yp, Xq, Yq, cp, cq = map(take, (Xp, Yp, Xq, Yq, rgba[lo], rgba[hi]))
+    pix_p, pix_q, hor = (take(jnp.asarray(a)) for a in (p, q, horizontal))
+    Xp, Yp, Xq, Yq = map(take, (Xp, Yp, Xq, Yq))
+    # what covers the rest of each pixel's box: the other surface at this pixel's centre (its
+    # walk ends on the triangle that reaches here, or at its own edge), so that the value goes
+    # on continuously when the GL rasterization hands the pixel to the other surface
+    m = idx.shape[0]
+    if nvdiffrast:
+        flat_rgba = shade(flat_ids, X, Y)
+    else:
+        colours = shade(both(flat_ids, both(tri_b, tri_a)), both(X, both(Xp, Xq)), both(Y, both(Yp, Yq)))
+        flat_rgba, other_p, other_q = colours[: h * w], colours[h * w : h * w + m], colours[h * w + m :]
+    cp, cq = flat_rgba[pix_p], flat_rgba[pix_q]
+    if nvdiffrast:
+        other_p, other_q = cq, cp
     ta, tb = jnp.maximum(A, 0), jnp.maximum(B, 0)
     # the surface whose edge it is: the one the segment leaves by a silhouette; else the nearer
     zA = _depth(es[ta], zc[ta], wc[ta], Xp, Yp) + _depth(es[ta], zc[ta], wc[ta], Xq, Yq)
@@ -271,17 +300,19 @@ def _pair_blend(ids, adj, wf, cw, e, zc, rgba, shade, axis: int, nvdiffrast: boo
     ny = jnp.where(meet, jnp.abs(sg(dd(Xp, Yp + 2.0 / h)) - d0), ny)
     # each axis's pairs carry the edge by the square of its normal's share: both axes' box
     # filters give the edge's area exactly, and the share moves continuously as the edge turns
-    along = _safe_div(nx * nx if axis == 1 else ny * ny, nx * nx + ny * ny)
+    along = _safe_div(jnp.where(hor, nx * nx, ny * ny), nx * nx + ny * ny)
     if nvdiffrast:
-        along = ((nx >= ny) if axis == 1 else (ny > nx)).astype(along.dtype)
-    # what covers the rest of each pixel's box: the other surface at this pixel's centre (its
-    # walk ends on the triangle that reaches here, or at its own edge), so that the value goes
-    # on continuously when the GL rasterization hands the pixel to the other surface
-    other_p, other_q = (cq, cp) if nvdiffrast else (shade(tri_b, Xp, Yp), shade(tri_a, Xq, Yq))
+        along = jnp.where(hor, nx >= ny, ny > nx).astype(along.dtype)
     gain_p = (along * jnp.maximum(0.5 - t, 0.0))[..., None] * (other_p - cp)
     gain_q = (along * jnp.maximum(t - 0.5, 0.0))[..., None] * (other_q - cq)
-    put = lambda g: jnp.zeros((n, 4), g.dtype).at[idx].set(g, mode="drop").reshape(shape + (4,))  # noqa: E731
-    return put(gain_p), put(gain_q)
+    out = flat_rgba.reshape(h, w, 4)
+    nh = h * (w - 1)
+    for g, first in ((gain_p, True), (gain_q, False)):  # the room's unused entries dropped
+        g = jnp.zeros((n, 4), g.dtype).at[idx].set(g, mode="drop")
+        gh, gv = g[:nh].reshape(h, w - 1, 4), g[nh:].reshape(h - 1, w, 4)
+        out = out + jnp.pad(gh, ((0, 0), (0, 1) if first else (1, 0), (0, 0)))
+        out = out + jnp.pad(gv, ((0, 1) if first else (1, 0), (0, 0), (0, 0)))
+    return out
 
 
 def continuous_image(
@@ -315,13 +346,7 @@ def continuous_image(
         rgb = surface_colors(config, faces, tri, e, eye_pos, eye_nrm, light_matrix, params, background, X, Y)
         return jnp.concatenate([rgb, (tri >= 0).astype(rgb.dtype)[..., None]], axis=-1)
 
-    rgba = shade(ids)
-    out = rgba
-    for axis in (1, 0) if edges else ():
-        gp, gq = _pair_blend(ids, adj, wf, cw, e, zc, rgba, shade, axis, nvdiffrast)
-        pad_p = ((0, 0), (0, 1), (0, 0)) if axis == 1 else ((0, 1), (0, 0), (0, 0))
-        pad_q = ((0, 0), (1, 0), (0, 0)) if axis == 1 else ((1, 0), (0, 0), (0, 0))
-        out = out + jnp.pad(gp, pad_p) + jnp.pad(gq, pad_q)
+    out = _blend(ids, adj, wf, cw, e, zc, shade, nvdiffrast) if edges else shade(ids)
     out = out[::-1]
     return out[..., :3], out[..., 3]
 
