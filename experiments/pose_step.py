@@ -7,7 +7,9 @@ computes (optimistix's trial points and linear solve come on top, the same for b
 `difflight.geometry_fit`'s continuous image with the GL rasterization redone, and its Jacobian
 in translate and rotate (6 columns). Material: `difflight.fitting`'s shading of the fixed
 rasterization and its Jacobian in color and shininess (4 columns). Median over --rounds calls
-each, after one call to compile; the ratio is pose over material.
+each, after one call to compile; the ratio is pose over material. The first calls' seconds
+(compilation, the rasterization's programs included at the first size) are what a cold pose fit
+pays for its Jacobian and its trial residuals.
 """
 
 from __future__ import annotations
@@ -26,6 +28,13 @@ from difflight import geometry_fit as GF
 from difflight.pipeline import fixed_of
 
 
+def _first_s(f) -> float:
+    """Seconds of ``f``'s first call: its compilation, in a new process."""
+    t = time.perf_counter()
+    jax.block_until_ready(f())
+    return time.perf_counter() - t
+
+
 def _median_ms(f, rounds: int) -> float:
     jax.block_until_ready(f())
     times = []
@@ -42,12 +51,15 @@ def torus_of(triangles: int) -> dl.Mesh:
     return dl.builtin("torus", major=2 * minor, minor=minor)
 
 
-def step_costs(scene: dl.Scene, rounds: int) -> tuple[float, float]:
-    """(pose step ms, material step ms) on ``scene``."""
+def step_costs(scene: dl.Scene, rounds: int) -> tuple[float, float, float, float]:
+    """(pose step ms, material step ms, pose Jacobian's and trial residuals' first call s) on
+    ``scene``."""
     target = dl.render(scene)
     solver = fitting.solver_of("lm")
     s = GF.setup(scene, target, ["translate", "rotate"], solver)
     theta = {n: jax.numpy.asarray(v) for n, v in s.init.items()}
+    first_jac = _first_s(lambda: GF._jacobian(s.problem, theta))
+    first_trial = _first_s(lambda: GF._trial_residuals(s.problem, theta))
     pose = _median_ms(lambda: GF._jacobian(s.problem, theta), rounds)
     names = ("color", "shininess")
     tj, mj = fitting.target_to_device(*fitting.target_and_mask(scene, target))
@@ -55,7 +67,7 @@ def step_costs(scene: dl.Scene, rounds: int) -> tuple[float, float]:
     problem = fitting.Problem.single(scene.shading, names, solver, 256, fixed_of(scene), base, tj, mj)
     mat = {n: base[n] for n in names}
     material = _median_ms(lambda: fitting._value_and_jacobian(problem.views[0], mat, "l2", 1.0), rounds)
-    return pose, material
+    return pose, material, first_jac, first_trial
 
 
 def main(argv=None) -> int:
@@ -66,11 +78,12 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     mesh = torus_of(args.triangles)
     print(f"torus of {len(mesh.faces)} triangles, jax {jax.__version__}")
-    print("| size | pose step ms | material step ms | ratio |\n|---|---|---|---|")
+    print("| size | pose step ms | material step ms | ratio | Jacobian first call s | trial first call s |")
+    print("|---|---|---|---|---|---|")
     for size in (int(x) for x in args.sizes.split(",")):
         scene = dl.Scene(mesh=mesh, size=(size, size), rotate_deg=(60.0, 20.0, 0.0))
-        pose, material = step_costs(scene, args.rounds)
-        print(f"| {size} | {pose:.1f} | {material:.2f} | {pose / material:.1f} |")
+        pose, material, first_jac, first_trial = step_costs(scene, args.rounds)
+        print(f"| {size} | {pose:.1f} | {material:.2f} | {pose / material:.1f} | {first_jac:.1f} | {first_trial:.1f} |")
     return 0
 
 
