@@ -1,4 +1,4 @@
-"""Experiments: the pose benchmark's helpers, and its --quick run as a smoke test (GL)."""
+"""Experiments: the pose benchmark's helpers, and a small run of it as a smoke test (GL)."""
 
 import json
 import math
@@ -38,13 +38,15 @@ def test_pose_mallet_is_a_closed_asymmetric_mesh():
         assert not np.allclose(np.sort(v * flip, 0), np.sort(v, 0), atol=1e-4)
 
 
-def test_pose_quick_runs(gl, tmp_path, capsys):
+def test_pose_benchmark_runs(gl, tmp_path, capsys):
+    """The benchmark's table and JSON, small: two cases of two starts on a 48x48 torus."""
     out = tmp_path / "pose.json"
-    assert pose.main(["--quick", "--meshes", "torus", "--json", str(out)]) == 0
+    args = ["--meshes", "torus", "--sizes", "48", "--angles", "5,45", "--shifts", "5", "--starts", "2"]
+    assert pose.main([*args, "--json", str(out)]) == 0
     text = capsys.readouterr().out
-    assert "| torus | 128 |" in text and "Mitsuba 3" in text
+    assert "| torus | 48 | 5 | 5 |" in text and "| torus | 48 | 45 | 5 |" in text and "Mitsuba 3" in text
     rows = json.loads(out.read_text())["rows"]
-    assert len(rows) == 2 and all(len(r["runs"]) == 3 for r in rows)
+    assert len(rows) == 2 and all(len(r["runs"]) == 2 for r in rows)
     assert all("axis" in run for r in rows for run in r["runs"])
 
 
