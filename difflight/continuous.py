@@ -143,7 +143,7 @@ WALK = 64  # the most triangles a walk along one pixel pair's segment crosses (m
 SHORT_WALK = 4  # the steps every pair's walk takes before the pairs still walking are compacted
 
 
-def _walk(e, orient, adj, wf, start_tri, end_tri, Xs, Ys, Xe, Ye, room: int, steps: int = WALK):
+def _walk(e, orient, adj, wf, start_tri, end_tri, Xs, Ys, Xe, Ye, room: int, single=False):
     """From ``start_tri`` at the start point towards the end point (NDC, each (...)), across
     shared edges while the next triangle faces the same way: the edge by which the segment
     leaves the start's surface. orient (F,): the sign of each triangle's ``det(c0, c1, c2)``,
@@ -156,9 +156,9 @@ def _walk(e, orient, adj, wf, start_tri, end_tri, Xs, Ys, Xe, Ye, room: int, ste
     shows the background or another surface (the continuous edge lies within the rounding of
     the GL rasterization's snapped one: the edge is the one just beyond the end); 0 where the
     surface goes on to the end pixel's triangle, or the walk is longer than `WALK`. tri, edge:
-    the triangle and its edge (index k of `edge_functions`) at levels 1 and 2. steps: the most
-    triangles a walk crosses (1: the start triangle's own edges only, as nvdiffrast's); room:
-    how many walks may go on past `SHORT_WALK` steps (those of an outline)."""
+    the triangle and its edge (index k of `edge_functions`) at levels 1 and 2. room: how many
+    walks may go on past `SHORT_WALK` steps (those of an outline); single (a traced bool): the
+    start triangle's own edges only, as nvdiffrast's (one program for both)."""
     shape = start_tri.shape
     data = tuple(a.reshape(-1) for a in (end_tri, Xs, Ys, Xe, Ye))
 
@@ -186,13 +186,14 @@ def _walk(e, orient, adj, wf, start_tri, end_tri, Xs, Ys, Xe, Ye, room: int, ste
     flat = start_tri.reshape(-1)
     z = jnp.zeros(flat.shape, jnp.int32)
     state = (flat, flat >= 0, z, z)
+
     # most walks end within a few triangles (two, between neighbours of one surface): those
     # steps over every pair, then the rest over the pairs still walking (an outline's), compacted
-    state = jax.lax.fori_loop(0, min(steps, SHORT_WALK), lambda _, st: step(st, data), state)
-    if steps <= SHORT_WALK:
-        cur, going, level, edge = state
-        level = jnp.where(going, 0, level)
-        return level.reshape(shape), cur.reshape(shape), edge.reshape(shape)
+    def short(_, st):
+        cur, going, level, edge = step(st, data)
+        return cur, going & ~single, level, edge  # single: none goes on past its first triangle
+
+    state = jax.lax.fori_loop(0, SHORT_WALK, short, state)
     n = flat.shape[0]
     room = min(n, room)
     idx = jnp.nonzero(state[1], size=room, fill_value=n)[0]
@@ -204,7 +205,7 @@ def _walk(e, orient, adj, wf, start_tri, end_tri, Xs, Ys, Xe, Ye, room: int, ste
         i, st = st
         return i + 1, step(st, tuple(take(a) for a in data))
 
-    _, sub = jax.lax.while_loop(lambda st: (st[0] < steps - SHORT_WALK) & jnp.any(st[1][1]), more, (0, sub))
+    _, sub = jax.lax.while_loop(lambda st: (st[0] < WALK - SHORT_WALK) & jnp.any(st[1][1]), more, (0, sub))
     cur, going, level, edge = (a.at[idx].set(b, mode="drop") for a, b in zip(state, sub))
     # a walk that did not fit in the room, or is longer than WALK, found no edge
     level = jnp.where(going, 0, level)
@@ -231,11 +232,12 @@ def _pairs(h: int, w: int):
     return p, q, np.arange(len(p)) < h * (w - 1)
 
 
-def _blend(ids, adj, wf, cw, e, zc, shade, nvdiffrast: bool = False):
+def _blend(ids, adj, wf, cw, e, zc, shade, nvdiffrast=False):
     """Each pixel's colour and coverage (H, W, 4) with the box filter across the visibility
     edges between it and its neighbours to the right and above. nvdiffrast: the baseline of
     nvdiffrast's ``antialias`` instead (the edge one of the pixel's own triangle's, on the axis
-    it is more perpendicular to, towards the neighbour pixel's colour; no intersection edges).
+    it is more perpendicular to, towards the neighbour pixel's colour; no intersection edges): a
+    traced bool, so that both are one compiled program.
     Both axes' pairs go through one walk, and the pixels and the other surfaces at them
     through one shading (`surface_colors`): one copy of each in the compiled program."""
     h, w = ids.shape
@@ -248,13 +250,12 @@ def _blend(ids, adj, wf, cw, e, zc, shade, nvdiffrast: bool = False):
     es, wc = sg(e), sg(cw[..., 2])
     orient = jnp.sign(jnp.sum(es[:, 0] * sg(cw)[:, 0], axis=-1))
     differ = A != B
-    steps = 1 if nvdiffrast else WALK
     n = A.shape[0]
     # each pair walked from both ends at once: from its first pixel towards the second, then back
     both = lambda a, b: jnp.concatenate([a, b])  # noqa: E731
     lev, tri_w, k_w = _walk(
         es, orient, adj, wf, both(jnp.where(differ, A, -1), jnp.where(differ, B, -1)), both(B, A),
-        both(Xp, Xq), both(Yp, Yq), both(Xq, Xp), both(Yq, Yp), 32 * (h + w), steps,
+        both(Xp, Xq), both(Yp, Yq), both(Xq, Xp), both(Yq, Yp), 32 * (h + w), nvdiffrast,
     )  # fmt: skip
     lev_a, lev_b, tri_a, tri_b, k_a, k_b = lev[:n], lev[n:], tri_w[:n], tri_w[n:], k_w[:n], k_w[n:]
     # the pairs an edge lies between (an outline's worth, or fewer), compacted
@@ -268,14 +269,10 @@ def _blend(ids, adj, wf, cw, e, zc, shade, nvdiffrast: bool = False):
     # walk ends on the triangle that reaches here, or at its own edge), so that the value goes
     # on continuously when the GL rasterization hands the pixel to the other surface
     m = idx.shape[0]
-    if nvdiffrast:
-        flat_rgba = shade(flat_ids, X, Y)
-    else:
-        colours = shade(both(flat_ids, both(tri_b, tri_a)), both(X, both(Xp, Xq)), both(Y, both(Yp, Yq)))
-        flat_rgba, other_p, other_q = colours[: h * w], colours[h * w : h * w + m], colours[h * w + m :]
+    colours = shade(both(flat_ids, both(tri_b, tri_a)), both(X, both(Xp, Xq)), both(Y, both(Yp, Yq)))
+    flat_rgba, other_p, other_q = colours[: h * w], colours[h * w : h * w + m], colours[h * w + m :]
     cp, cq = flat_rgba[pix_p], flat_rgba[pix_q]
-    if nvdiffrast:
-        other_p, other_q = cq, cp
+    other_p, other_q = jnp.where(nvdiffrast, cq, other_p), jnp.where(nvdiffrast, cp, other_q)  # nvdiffrast's
     ta, tb = jnp.maximum(A, 0), jnp.maximum(B, 0)
     # the surface whose edge it is: the one the segment leaves by a silhouette; else the nearer
     zA = _depth(es[ta], zc[ta], wc[ta], Xp, Yp) + _depth(es[ta], zc[ta], wc[ta], Xq, Yq)
@@ -292,7 +289,7 @@ def _blend(ids, adj, wf, cw, e, zc, shade, nvdiffrast: bool = False):
     tb_p, ta_q = jnp.maximum(tri_b, 0), jnp.maximum(tri_a, 0)
     dp = _depth(e[ta], zc[ta], cw[ta, ..., 2], Xp, Yp) - _depth(e[tb_p], zc[tb_p], cw[tb_p, ..., 2], Xp, Yp)
     dq = _depth(e[ta_q], zc[ta_q], cw[ta_q, ..., 2], Xq, Yq) - _depth(e[tb], zc[tb], cw[tb, ..., 2], Xq, Yq)
-    meet = (A >= 0) & (B >= 0) & (lev_a == 1) & (lev_b == 1) & (sg(dp) * sg(dq) < 0) & (not nvdiffrast)
+    meet = (A >= 0) & (B >= 0) & (lev_a == 1) & (lev_b == 1) & (sg(dp) * sg(dq) < 0) & ~nvdiffrast
     t = jnp.where(meet, jnp.clip(_safe_div(dp, dp - dq), 0.0, 1.0), t)
     dd = lambda X, Y: _depth(es[ta], zc[ta], wc[ta], X, Y) - _depth(es[tb_p], zc[tb_p], wc[tb_p], X, Y)  # noqa: E731
     d0 = sg(dd(Xp, Yp))
@@ -301,8 +298,7 @@ def _blend(ids, adj, wf, cw, e, zc, shade, nvdiffrast: bool = False):
     # each axis's pairs carry the edge by the square of its normal's share: both axes' box
     # filters give the edge's area exactly, and the share moves continuously as the edge turns
     along = _safe_div(jnp.where(hor, nx * nx, ny * ny), nx * nx + ny * ny)
-    if nvdiffrast:
-        along = jnp.where(hor, nx >= ny, ny > nx).astype(along.dtype)
+    along = jnp.where(nvdiffrast, jnp.where(hor, nx >= ny, ny > nx).astype(along.dtype), along)
     gain_p = (along * jnp.maximum(0.5 - t, 0.0))[..., None] * (other_p - cp)
     gain_q = (along * jnp.maximum(t - 0.5, 0.0))[..., None] * (other_q - cq)
     out = flat_rgba.reshape(h, w, 4)
@@ -328,7 +324,7 @@ def continuous_image(
     params,
     background,
     edges: bool = True,
-    nvdiffrast: bool = False,
+    nvdiffrast=False,
 ):
     """The continuous image: (H, W, 3) colour and (H, W) alpha (coverage), top row first.
 
@@ -337,7 +333,8 @@ def continuous_image(
     vertex stage's positions and unit normals; light_matrix (4, 4) world -> eye; params: the
     material and light (`difflight.params_of`); background (3,). edges: False leaves out the
     visibility term (the pixels' own colours only: what the edge term adds is measured so);
-    nvdiffrast: an nvdiffrast-style edge term instead, the baseline it is measured against.
+    nvdiffrast: an nvdiffrast-style edge term instead, the baseline it is measured against (a
+    bool, traced or not).
     """
     e = edge_functions(clip, faces)
     zc, cw = clip[faces][..., 2], clip[faces][..., jnp.array([0, 1, 3])]
@@ -346,7 +343,7 @@ def continuous_image(
         rgb = surface_colors(config, faces, tri, e, eye_pos, eye_nrm, light_matrix, params, background, X, Y)
         return jnp.concatenate([rgb, (tri >= 0).astype(rgb.dtype)[..., None]], axis=-1)
 
-    out = _blend(ids, adj, wf, cw, e, zc, shade, nvdiffrast) if edges else shade(ids)
+    out = _blend(ids, adj, wf, cw, e, zc, shade, jnp.asarray(nvdiffrast)) if edges else shade(ids)
     out = out[::-1]
     return out[..., :3], out[..., 3]
 

@@ -97,8 +97,8 @@ class GeometryProblem(eqx.Module):
     weights: jax.Array  # (3,) colour, silhouette, smoothness
     blur: jax.Array  # () the Gaussian blur of the residual images, in pixels (0: none)
     laplacian: jax.Array  # (V, V), or (0, 0) without a vertex fit
+    nvdiffrast: jax.Array  # () bool: the nvdiffrast-style visibility term (the baseline), not the walk
     edges: bool = eqx.field(static=True, default=True)  # the visibility term (`continuous_image`)
-    antialias: str = eqx.field(static=True, default="walk")  # or "nvdiffrast": the baseline
 
 
 def _geometry(problem: GeometryProblem, theta: dict):
@@ -147,8 +147,20 @@ def images(problem: GeometryProblem, theta: dict, ids=None):
         params,
         problem.background,
         problem.edges,
-        problem.antialias == "nvdiffrast",
+        problem.nvdiffrast,
     )
+
+
+def term_of(problem: GeometryProblem) -> str:
+    """The problem's visibility term, one of `ANTIALIAS`."""
+    return "nvdiffrast" if bool(problem.nvdiffrast) else "walk"
+
+
+def at_level(problem: GeometryProblem, sigma: float, term: str | None = None) -> GeometryProblem:
+    """``problem`` with the residual blur ``sigma`` and the visibility term ``term`` (one of
+    `ANTIALIAS`; None: its own), both arrays: every level and term runs one compiled program."""
+    out = dataclasses.replace(problem, blur=jnp.float32(sigma))
+    return out if term is None else dataclasses.replace(out, nvdiffrast=jnp.asarray(term == "nvdiffrast"))
 
 
 ANTIALIAS = ("walk", "nvdiffrast")  # the visibility terms `setup` takes
@@ -288,12 +300,9 @@ def solve_continuous(problem: GeometryProblem, u0: dict, blurs, on_step=None):
     (`_trial_residuals`). on_step(level, natural): called after each step taken, with level
     ("continuous", blur). Returns (natural values, steps, whether the steps ran out)."""
 
-    def at(sigma, term=None):
-        return dataclasses.replace(problem, blur=jnp.float32(sigma), antialias=term or problem.antialias)
-
     return host_lm(
-        lambda sigma, nat: _trial_residuals(at(sigma), nat),
-        lambda sigma, term, nat: _jacobian(at(sigma, term), nat)[1],
+        lambda sigma, nat: _trial_residuals(at_level(problem, sigma), nat),
+        lambda sigma, term, nat: _jacobian(at_level(problem, sigma, term), nat)[1],
         u0,
         lambda n: n,
         blurs,
@@ -341,7 +350,7 @@ def host_lm(residual_of, jacobian_of, u0: dict, name_of, blurs, problem: Geometr
         return dy < 1 and float(np.max(np.abs(rv - r) / (atol + rtol * np.abs(r)))) < 1
 
     report = None if on_step is None else lambda sigma, u: on_step(("continuous", sigma), natural_of(u))
-    terms, max_steps = [problem.antialias], problem.max_steps
+    terms, max_steps = [term_of(problem)], problem.max_steps
     u, steps = exact_lm(residuals_at, jacobian_at, u0, keys, terms, blurs, max_steps, report, done)
     return natural_of(u), steps, steps >= max_steps
 
@@ -419,14 +428,14 @@ def refine_exact(problem: GeometryProblem, scene: Scene, rotation0, natural: dic
     free = [n for n in problem.names if n in GEOMETRY_NAMES and n != "vertices"]
 
     def residual_of(sigma, nat):
-        return exact_residuals(dataclasses.replace(problem, blur=jnp.float32(sigma)), scene, rotation0, nat)
+        return exact_residuals(at_level(problem, sigma), scene, rotation0, nat)
 
     def jacobian_of(sigma, term, nat):
         if term == "differences":
             return differences(lambda x: residual_of(sigma, x), nat, free, FD_STEP)
-        return _jacobian(dataclasses.replace(problem, blur=jnp.float32(sigma), antialias=term), nat)[1]
+        return _jacobian(at_level(problem, sigma, term), nat)[1]
 
-    terms = [problem.antialias] + [a for a in FALLBACK if a != problem.antialias]
+    terms = [term_of(problem)] + [a for a in FALLBACK if a != term_of(problem)]
     report = None if on_step is None else lambda sigma, nat: on_step(("exact", sigma), nat)
     return exact_lm(residual_of, jacobian_of, natural, free, terms, blurs, max_steps, report)
 
@@ -773,7 +782,7 @@ def setup(
         weights=jnp.asarray([1.0, silhouette_weight, smoothness], jnp.float32),
         blur=jnp.float32(0.0),
         laplacian=jnp.asarray(lap),
-        antialias=antialias,
+        nvdiffrast=jnp.asarray(antialias == "nvdiffrast"),
     )
     init = {n: init_natural[n] for n in geo_names}
     init.update({n: np.asarray(base[n], np.float32) for n in mat_names})
@@ -868,8 +877,7 @@ def _views_jacobian(problems, natural_of, keys, term=None):
     images an entry does not move; and the residuals' counts per image."""
     jacs = []
     for i, p in enumerate(problems):
-        q = p if term is None else dataclasses.replace(p, antialias=term)
-        r, jac = _jacobian(q, natural_of(i))
+        r, jac = _jacobian(at_level(p, p.blur, term), natural_of(i))
         jacs.append((int(r.shape[0]), jac))
     out = {}
     for slot, n in keys:
@@ -925,7 +933,7 @@ def fit_views(scenes, targets, shared, own, solver, *, masks=None, holds=None, m
         return {**{n: nat[(None, n)] for n in shared}, **{n: nat[(i, n)] for n in owns[i]}}
 
     def blurred(sigma, term=None):
-        return tuple(dataclasses.replace(p, blur=jnp.float32(sigma), antialias=term or p.antialias) for p in problems)
+        return tuple(at_level(p, sigma, term) for p in problems)
 
     steps, result = 0, optx.RESULTS.successful
     if host_solves(problems[0]):  # on flat keys (None, name): shared, (i, name): image i's own
@@ -966,7 +974,7 @@ def fit_views(scenes, targets, shared, own, solver, *, masks=None, holds=None, m
         return _views_jacobian(blurred(sigma), lambda i: view_natural(nat, i), free, term)
 
     if exact_blurs:
-        terms = [problems[0].antialias] + [a for a in FALLBACK if a != problems[0].antialias]
+        terms = [term_of(problems[0])] + [a for a in FALLBACK if a != term_of(problems[0])]
         flat, exact_steps = exact_lm(
             lambda sigma, nat: exact(blurred(sigma), nat),
             exact_jacobian,

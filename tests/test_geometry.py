@@ -177,7 +177,7 @@ def test_the_walk_follows_finite_differences_better_than_the_nvdiffrast_baseline
     names = ["translate", "rotate", "camera_eye", "fovy"]
     p = _problem(scene, names)
     rel_walk, _ = _directional_check(p, names, 1.0)
-    rel_nv, _ = _directional_check(dataclasses.replace(p, antialias="nvdiffrast"), names, 1.0)
+    rel_nv, _ = _directional_check(GF.at_level(p, p.blur, "nvdiffrast"), names, 1.0)
     assert rel_walk < rel_nv, (rel_walk, rel_nv)
     with pytest.raises(InputError, match="antialias: expected one of walk, nvdiffrast, got 'soft'"):
         GF.setup(scene, dl.render(scene), names, dl.fitting.solver_of("lm"), antialias="soft")
