@@ -405,15 +405,21 @@ def _jacobian(problem: GeometryProblem, theta: dict):
     return r, {n: jac[n].reshape(r.shape[0], -1) for n in problem.names}
 
 
+@eqx.filter_jit
+def _jvp(problem: GeometryProblem, theta: dict, direction: dict):
+    """The residuals at the natural values ``theta`` and their derivative along ``direction``:
+    one compiled program for `jacobian_check`'s three points, and for every problem of a shape."""
+    return jax.jvp(lambda t: residuals(problem, t), (theta,), (direction,))
+
+
 def jacobian_check(problem: GeometryProblem, theta: dict, direction: dict, h: float) -> tuple[float, float]:
     """How well the residuals' change follows their Jacobian along ``direction`` (a dict like
     the natural values ``theta``): ``|J d - (r(theta + h d) - r(theta - h d)) / 2h| / |J d|``,
     and ``|J d|`` (the relative mismatch is inf where ``J d`` is 0)."""
-    f = jax.jit(lambda t: residuals(problem, t))
-    jd = jax.jit(lambda t, d: jax.jvp(lambda x: residuals(problem, x), (t,), (d,))[1])(theta, direction)
     step = lambda sign: {n: theta[n] + sign * h * direction[n] for n in theta}  # noqa: E731
-    fd = (np.asarray(f(step(1.0)), np.float64) - np.asarray(f(step(-1.0)), np.float64)) / (2 * h)
-    jd = np.asarray(jd, np.float64)
+    at = lambda sign: np.asarray(_jvp(problem, step(sign), direction)[0], np.float64)  # noqa: E731
+    fd = (at(1.0) - at(-1.0)) / (2 * h)
+    jd = np.asarray(_jvp(problem, theta, direction)[1], np.float64)
     norm = float(np.linalg.norm(jd))
     return (float(np.linalg.norm(jd - fd)) / norm if norm > 0 else math.inf), norm
 
