@@ -301,14 +301,13 @@ def _blend(ids, adj, wf, cw, e, zc, shade, nvdiffrast=False):
     along = jnp.where(nvdiffrast, jnp.where(hor, nx >= ny, ny > nx).astype(along.dtype), along)
     gain_p = (along * jnp.maximum(0.5 - t, 0.0))[..., None] * (other_p - cp)
     gain_q = (along * jnp.maximum(t - 0.5, 0.0))[..., None] * (other_q - cq)
-    out = flat_rgba.reshape(h, w, 4)
+    gp, gq = (jnp.zeros((n, 4), g.dtype).at[idx].set(g, mode="drop") for g in (gain_p, gain_q))  # unused room dropped
     nh = h * (w - 1)
-    for g, first in ((gain_p, True), (gain_q, False)):  # the room's unused entries dropped
-        g = jnp.zeros((n, 4), g.dtype).at[idx].set(g, mode="drop")
-        gh, gv = g[:nh].reshape(h, w - 1, 4), g[nh:].reshape(h - 1, w, 4)
-        out = out + jnp.pad(gh, ((0, 0), (0, 1) if first else (1, 0), (0, 0)))
-        out = out + jnp.pad(gv, ((0, 1) if first else (1, 0), (0, 0), (0, 0)))
-    return out
+    out = flat_rgba.reshape(h, w, 4)
+    out = out + jnp.pad(gp[:nh].reshape(h, w - 1, 4), ((0, 0), (0, 1), (0, 0)))
+    out = out + jnp.pad(gq[:nh].reshape(h, w - 1, 4), ((0, 0), (1, 0), (0, 0)))
+    out = out + jnp.pad(gp[nh:].reshape(h - 1, w, 4), ((0, 1), (0, 0), (0, 0)))
+    return out + jnp.pad(gq[nh:].reshape(h - 1, w, 4), ((1, 0), (0, 0), (0, 0)))
 
 
 def continuous_image(
