@@ -369,7 +369,11 @@ def views_residuals(problems, thetas):
     return jnp.concatenate([residuals(p, t, i) for p, t, i in zip(problems, thetas, ids)])
 
 
-_views_residuals = eqx.filter_jit(views_residuals)  # a trial step's, without their Jacobian
+def _trials_of_views(problems, thetas) -> np.ndarray:
+    """A trial step's residuals of several images, without their Jacobian: each image's by the
+    one-image program (`_trial_residuals`), one after another, so that images of one shape share
+    it."""
+    return np.concatenate([np.asarray(_trial_residuals(p, t), np.float64) for p, t in zip(problems, thetas)])
 
 
 @eqx.filter_jit
@@ -947,7 +951,7 @@ def fit_views(scenes, targets, shared, own, solver, *, masks=None, holds=None, m
         for i, o in enumerate(u0["own"]):
             u_flat.update({(i, n): v for n, v in o.items()})
         flat, steps, ran_out = host_lm(
-            lambda sigma, nat: _views_residuals(blurred(sigma), tuple(view_natural(nat, i) for i in range(n_img))),
+            lambda sigma, nat: _trials_of_views(blurred(sigma), tuple(view_natural(nat, i) for i in range(n_img))),
             lambda sigma, term, nat: _views_jacobian(blurred(sigma), lambda i: view_natural(nat, i), list(nat), term),
             u_flat,
             lambda k: k[1],
