@@ -169,8 +169,9 @@ BLURS = (4.0, 2.0)  # the continuous solve's levels: a wide basin first, then a 
 EXACT_BLURS = (4.0, 2.0, 1.0)  # then `refine_exact`'s, on the GL-exact image
 # `refine_exact`'s other Jacobians, in order, where the fit's own finds no descent: the
 # nvdiffrast-style term's, then central differences of the exact residual itself
-FALLBACK = ("nvdiffrast", "differences")
+FALLBACK = ("nvdiffrast", "differences", "fine differences")
 FD_STEP = 2e-3  # the differences' step in natural units (a few tenths of a pixel of motion at 128x128)
+FD_STEPS = {"differences": FD_STEP, "fine differences": FD_STEP / 4}
 
 
 def gaussian_blur(img, sigma):
@@ -441,8 +442,8 @@ def refine_exact(problem: GeometryProblem, scene: Scene, rotation0, natural: dic
         return exact_residuals(at_level(problem, sigma), scene, rotation0, nat)
 
     def jacobian_of(sigma, term, nat):
-        if term == "differences":
-            return differences(lambda x: residual_of(sigma, x), nat, free, FD_STEP)
+        if term in FD_STEPS:
+            return differences(lambda x: residual_of(sigma, x), nat, free, FD_STEPS[term])
         return _jacobian(at_level(problem, sigma, term), nat)[1]
 
     terms = [term_of(problem)] + [a for a in FALLBACK if a != term_of(problem)]
@@ -979,8 +980,8 @@ def fit_views(scenes, targets, shared, own, solver, *, masks=None, holds=None, m
     free = [k for k in flat if k[1] in GEOMETRY_NAMES]
 
     def exact_jacobian(sigma, term, nat):
-        if term == "differences":
-            return differences(lambda x: exact(blurred(sigma), x), nat, free, FD_STEP)
+        if term in FD_STEPS:
+            return differences(lambda x: exact(blurred(sigma), x), nat, free, FD_STEPS[term])
         return _views_jacobian(blurred(sigma), lambda i: view_natural(nat, i), free, term)
 
     if exact_blurs:
