@@ -3,9 +3,11 @@ tests Mitsuba 3 (the experiments' peer): they skip with a reason on a developer'
 without them, and fail where DIFFLIGHT_REQUIRE_GL=1, DIFFLIGHT_REQUIRE_BROWSER=1 or
 DIFFLIGHT_REQUIRE_MITSUBA=1 (set by .ci/run)."""
 
+import json
 import os
 import shutil
 import tempfile
+import time
 
 import pytest
 from hypothesis import settings
@@ -13,6 +15,15 @@ from hypothesis import settings
 # The same examples on every run: a property test that passes in one CI run passes in the next.
 settings.register_profile("difflight", derandomize=True, deadline=None, print_blob=True)
 settings.load_profile("difflight")
+
+
+def pytest_addoption(parser):
+    parser.addoption(
+        "--compile-times",
+        metavar="PATH",
+        help="append each test's seconds compiling and tracing JAX programs to PATH (JSON lines) "
+        "and print the totals and the tests that compile longest (docs/development.md)",
+    )
 
 
 def pytest_configure(config):
@@ -43,6 +54,51 @@ def pytest_unconfigure(config):
 
 # Recorded for every program JAX makes: compiled, or loaded from the persistent cache.
 PROGRAM_EVENT = "/jax/core/compile/backend_compile_duration"
+TRACE_EVENTS = ("/jax/core/compile/jaxpr_trace_duration", "/jax/core/compile/jaxpr_to_mlir_module_duration")
+_spent = {"compile": 0.0, "trace": 0.0, "programs": 0}
+
+
+def _count_time(event, duration, **kwargs):
+    if event == PROGRAM_EVENT:
+        _spent["compile"] += duration
+        _spent["programs"] += 1
+    elif event in TRACE_EVENTS:
+        _spent["trace"] += duration
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    """With --compile-times: one line per test, its wall, compile and trace seconds (in this
+    process: a command a test starts compiles in its own)."""
+    path = item.config.getoption("compile_times")
+    if not path:
+        yield
+        return
+    import jax.monitoring as mon
+
+    if not _spent.get("listening"):
+        mon.register_event_duration_secs_listener(_count_time)
+        _spent["listening"] = True
+    before, t0 = dict(_spent), time.perf_counter()
+    yield
+    row = {"test": item.nodeid, "wall": time.perf_counter() - t0}
+    row.update({k: _spent[k] - before[k] for k in ("compile", "trace", "programs")})
+    with open(path, "a") as f:  # one short line a write: the workers' lines do not interleave
+        f.write(json.dumps(row) + "\n")
+
+
+def pytest_terminal_summary(terminalreporter, config):
+    path = config.getoption("compile_times")
+    if not path or hasattr(config, "workerinput") or not os.path.exists(path):
+        return
+    with open(path) as f:
+        rows = [json.loads(line) for line in f]
+    total = {k: sum(r[k] for r in rows) for k in ("wall", "compile", "trace", "programs")}
+    write = terminalreporter.write_line
+    write(f"compile times ({path}): {len(rows)} tests, {total['wall']:.0f} s in tests, {total['compile']:.0f} s "
+          f"compiling {total['programs']} programs, {total['trace']:.0f} s tracing and lowering")  # fmt: skip
+    for r in sorted((r for r in rows if r["compile"] > 0), key=lambda r: -r["compile"])[:15]:
+        write(f"  {r['compile']:6.1f} s compiling, {r['wall']:6.1f} s in all: {r['test']}")
 
 
 @pytest.fixture
