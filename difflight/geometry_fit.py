@@ -169,7 +169,8 @@ BLURS = (4.0, 2.0)  # the continuous solve's levels: a wide basin first, then a 
 EXACT_BLURS = (4.0, 2.0, 1.0)  # then `refine_exact`'s, on the GL-exact image
 # `refine_exact`'s other Jacobians, in order, where the fit's own finds no descent: the
 # nvdiffrast-style term's, then central differences of the exact residual itself
-FALLBACK = ("nvdiffrast", "differences", "fine differences")
+FALLBACK = ("nvdiffrast", "differences")
+LAST_FALLBACK = ("fine differences",)  # then at the last level only, for its last hundredths of a degree
 FD_STEP = 2e-3  # the differences' step in natural units (a few tenths of a pixel of motion at 128x128)
 FD_STEPS = {"differences": FD_STEP, "fine differences": FD_STEP / 4}
 
@@ -448,7 +449,7 @@ def refine_exact(problem: GeometryProblem, scene: Scene, rotation0, natural: dic
 
     terms = [term_of(problem)] + [a for a in FALLBACK if a != term_of(problem)]
     report = None if on_step is None else lambda sigma, nat: on_step(("exact", sigma), nat)
-    return exact_lm(residual_of, jacobian_of, natural, free, terms, blurs, max_steps, report)
+    return exact_lm(residual_of, jacobian_of, natural, free, terms, blurs, max_steps, report, last=LAST_FALLBACK)
 
 
 def differences(residual_of, natural: dict, free, h: float) -> dict:
@@ -481,7 +482,8 @@ def _moved(x: np.ndarray, i: int, by) -> np.ndarray:
     return y
 
 
-def exact_lm(residual_of, jacobian_of, natural: dict, free, terms, blurs, max_steps: int, on_step=None, done=None):
+def exact_lm(residual_of, jacobian_of, natural: dict, free, terms, blurs, max_steps: int, on_step=None, done=None,
+             last=()):  # fmt: skip
     """Levenberg-Marquardt on the host, over the entries ``free`` of ``natural`` (a dict of
     arrays), at each residual blur of ``blurs``: a step is taken where the residual's loss goes
     down. residual_of(sigma, natural): float64 (n,), or None outside the domain;
@@ -491,15 +493,17 @@ def exact_lm(residual_of, jacobian_of, natural: dict, free, terms, blurs, max_st
     (`FALLBACK`), and kept while it leads down; a level ends when none does, or where
     ``done(natural, new natural, residual, new residual)`` says so after a step (by default:
     where it lowered the loss by at most 1e-7 of it). on_step(sigma, natural):
-    called after each step taken. Returns (natural, steps: the Jacobians computed)."""
+    called after each step taken. last: more Jacobians for the last level's list of ``terms``
+    (`LAST_FALLBACK`). Returns (natural, steps: the Jacobians computed)."""
     natural = {n: jnp.asarray(v) for n, v in natural.items()}
     sizes = np.cumsum([0] + [int(np.size(natural[n])) for n in free])  # each entry's slice of a step
     steps = 0
-    for sigma in blurs:
+    for level, sigma in enumerate(blurs):
         r = residual_of(sigma, natural)
         f, lam = float(r @ r), 1e-3
         failed = set()
         term = terms[0]
+        level_terms = list(terms) + (list(last) if level == len(blurs) - 1 else [])
         while steps < max_steps and f > 0:  # 0: the target's own pose
             jac = jacobian_of(sigma, term, natural)
             steps += 1
@@ -527,7 +531,7 @@ def exact_lm(residual_of, jacobian_of, natural: dict, free, terms, blurs, max_st
                     lam *= 4.0
             if not taken:  # this Jacobian points nowhere down: the other visibility term's, once
                 failed.add(term)
-                untried = [t for t in terms if t not in failed]
+                untried = [t for t in level_terms if t not in failed]
                 if not untried:
                     break
                 term, lam = untried[0], 1e-3
@@ -994,6 +998,7 @@ def fit_views(scenes, targets, shared, own, solver, *, masks=None, holds=None, m
             terms,
             exact_blurs,
             max_steps,
+            last=LAST_FALLBACK,
         )
         steps += exact_steps
     flat = {k: np.asarray(v) for k, v in flat.items()}
