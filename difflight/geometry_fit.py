@@ -156,6 +156,13 @@ def term_of(problem: GeometryProblem) -> str:
     return "nvdiffrast" if bool(problem.nvdiffrast) else "walk"
 
 
+def refinement_terms(problem: GeometryProblem) -> list[str]:
+    """The exact refinement's Jacobians in the order it tries them: the problem's own visibility
+    term, then `FALLBACK`'s others (`exact_lm`; `LAST_FALLBACK` comes at its last level)."""
+    own = term_of(problem)
+    return [own] + [t for t in FALLBACK if t != own]
+
+
 def at_level(problem: GeometryProblem, sigma: float, term: str | None = None) -> GeometryProblem:
     """``problem`` with the residual blur ``sigma`` and the visibility term ``term`` (one of
     `ANTIALIAS`; None: its own), both arrays: every level and term runs one compiled program."""
@@ -447,7 +454,7 @@ def refine_exact(problem: GeometryProblem, scene: Scene, rotation0, natural: dic
             return differences(lambda x: residual_of(sigma, x), nat, free, FD_STEPS[term])
         return _jacobian(at_level(problem, sigma, term), nat)[1]
 
-    terms = [term_of(problem)] + [a for a in FALLBACK if a != term_of(problem)]
+    terms = refinement_terms(problem)
     report = None if on_step is None else lambda sigma, nat: on_step(("exact", sigma), nat)
     return exact_lm(residual_of, jacobian_of, natural, free, terms, blurs, max_steps, report, last=LAST_FALLBACK)
 
@@ -989,7 +996,7 @@ def fit_views(scenes, targets, shared, own, solver, *, masks=None, holds=None, m
         return _views_jacobian(blurred(sigma), lambda i: view_natural(nat, i), free, term)
 
     if exact_blurs:
-        terms = [term_of(problems[0])] + [a for a in FALLBACK if a != term_of(problems[0])]
+        terms = refinement_terms(problems[0])
         flat, exact_steps = exact_lm(
             lambda sigma, nat: exact(blurred(sigma), nat),
             exact_jacobian,
